@@ -1,0 +1,394 @@
+"""The Fetch tasks as pure MJX functions: `reset(key) -> State`, `step(state, action) -> State`.
+
+What is shared by Reach, Push and PickAndPlace lives here: the mocap action, the
+observation layout, goal and object sampling, the sparse reward and the success test,
+all following Gymnasium-Robotics' `MujocoFetchEnv` (FetchX-v4). The task modules only
+choose a scene and a config. The physics scenes are in `envs/xmls/` and every way they
+differ from the stock model is listed in `envs/README.md`.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+from importlib import resources
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+from flax import struct
+
+from envs._mjx import mjx
+from envs.rotations import euler_to_quat, mat_to_euler, quat_to_mat
+
+Vec3 = tuple[float, float, float]
+
+
+@struct.dataclass
+class State:
+    """Everything one environment carries between steps (a pytree, so it vmaps)."""
+
+    data: mjx.Data
+    obs: dict[str, jax.Array]
+    reward: jax.Array
+    done: jax.Array
+    metrics: dict[str, jax.Array]
+    info: dict[str, Any]
+
+
+@dataclasses.dataclass(frozen=True)
+class FetchConfig:
+    """Task semantics (copied from FetchX-v4) and simulation settings (ours).
+
+    The stock-derived numbers (initial poses, goal centre, object height) were read off
+    Gymnasium-Robotics 1.4.2 after `reset()`; `tests/test_parity.py` checks them against
+    the live environment.
+    """
+
+    scene: str
+    has_object: bool
+    block_gripper: bool
+    target_in_the_air: bool
+    init_grip_pos: Vec3
+    goal_center: Vec3  # Gymnasium's `initial_gripper_xpos`
+    init_finger_qpos: tuple[float, float] = (0.0, 0.0)
+    height_offset: float = 0.4248922232488584  # object centre z at reset
+    target_offset: float = 0.0
+    obj_range: float = 0.15
+    target_range: float = 0.15
+    object_min_distance: float = 0.1
+    air_goal_probability: float = 0.5
+    air_goal_height: float = 0.45
+    distance_threshold: float = 0.05
+    action_scale: float = 0.05
+    episode_length: int = 50
+    ctrl_dt: float = 0.04
+    sim_dt: float = 0.01
+    solver_iterations: int = 8
+    ls_iterations: int = 8
+    # Mocap targets (in grip-site coordinates) are kept inside the box the real arm can
+    # reach; see envs/README.md.
+    workspace_low: Vec3 = (0.65, -0.25, 0.38)
+    workspace_high: Vec3 = (1.78, 1.72, 1.45)
+
+    def __post_init__(self) -> None:
+        positive = ("ctrl_dt", "sim_dt", "distance_threshold", "action_scale")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        for name in ("episode_length", "solver_iterations", "ls_iterations"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive int, got {value!r}")
+        ratio = self.ctrl_dt / self.sim_dt
+        if abs(ratio - round(ratio)) > 1e-6:
+            raise ValueError(
+                f"ctrl_dt={self.ctrl_dt} must be a whole multiple of sim_dt={self.sim_dt}"
+            )
+        for name in ("obj_range", "target_range", "object_min_distance", "air_goal_height"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if self.has_object and self.object_min_distance >= self.obj_range * 2**0.5:
+            raise ValueError("object_min_distance leaves no room to place the object")
+        if not 0.0 <= self.air_goal_probability <= 1.0:
+            raise ValueError("air_goal_probability must be in [0, 1]")
+
+    @property
+    def n_substeps(self) -> int:
+        return int(round(self.ctrl_dt / self.sim_dt))
+
+
+class FetchEnv:
+    """One Fetch task. Stateless: all state is in the `State` pytree."""
+
+    def __init__(self, config: FetchConfig):
+        self.config = config
+        xml = resources.files("envs").joinpath("xmls", f"{config.scene}.xml")
+        with resources.as_file(xml) as path:
+            mj_model = mujoco.MjModel.from_xml_path(str(path))
+        mj_model.opt.timestep = config.sim_dt
+        mj_model.opt.iterations = config.solver_iterations
+        mj_model.opt.ls_iterations = config.ls_iterations
+        self.mj_model = mj_model
+        self.mjx_model = mjx.put_model(mj_model)
+        self._data0 = mjx.make_data(self.mjx_model)
+
+        def qadr(name: str) -> int:
+            return int(mj_model.jnt_qposadr[mj_model.joint(name).id])
+
+        def vadr(name: str) -> int:
+            return int(mj_model.jnt_dofadr[mj_model.joint(name).id])
+
+        self._slide_q = qadr("robot0:grip_slide_x")
+        self._slide_v = vadr("robot0:grip_slide_x")
+        self._finger_q = [
+            qadr("robot0:r_gripper_finger_joint"),
+            qadr("robot0:l_gripper_finger_joint"),
+        ]
+        self._finger_v = [
+            vadr("robot0:r_gripper_finger_joint"),
+            vadr("robot0:l_gripper_finger_joint"),
+        ]
+        self._actuator_q = [int(mj_model.jnt_qposadr[j]) for j in mj_model.actuator_trnid[:, 0]]
+        if config.has_object:
+            self._obj_q = qadr("object0:joint")
+            self._obj_v = vadr("object0:joint")
+        if config.block_gripper == bool(mj_model.nu):
+            raise ValueError("a blocked gripper must have no finger actuators and vice versa")
+
+        # Constant offsets, from the compiled model at qpos0: the gripper body's world
+        # position at zero slide and the grip site's offset from that body.
+        d = mujoco.MjData(mj_model)
+        mujoco.mj_forward(mj_model, d)
+        gripper = mj_model.body("robot0:gripper_link").id
+        fdt = jnp.result_type(float)  # float64 only under jax_enable_x64
+        self._body0 = jnp.asarray(d.xpos[gripper], fdt)
+        self._site_offset = jnp.asarray(
+            d.site_xpos[mj_model.site("robot0:grip").id] - d.xpos[gripper], fdt
+        )
+        self._goal_center = jnp.asarray(config.goal_center, fdt)
+        self._ws_low = jnp.asarray(config.workspace_low, fdt)
+        self._ws_high = jnp.asarray(config.workspace_high, fdt)
+
+    def with_model(self, mjx_model: mjx.Model) -> FetchEnv:
+        """The same task on other physics parameters (e.g. traced ones, for fitting or
+        domain randomisation); the model must come from `self.mjx_model.replace(...)`."""
+        clone = copy.copy(self)
+        clone.mjx_model = mjx_model
+        return clone
+
+    # ------------------------------------------------------------------ sizes
+    @property
+    def observation_size(self) -> int:
+        return 25 if self.config.has_object else 10
+
+    @property
+    def goal_size(self) -> int:
+        return 3
+
+    @property
+    def action_size(self) -> int:
+        return 4
+
+    @property
+    def episode_length(self) -> int:
+        return self.config.episode_length
+
+    # ------------------------------------------------------------ reward/success
+    def goal_distance(self, achieved_goal: jax.Array, desired_goal: jax.Array) -> jax.Array:
+        return jnp.linalg.norm(achieved_goal - desired_goal, axis=-1)
+
+    def compute_reward(self, achieved_goal: jax.Array, desired_goal: jax.Array) -> jax.Array:
+        """Fetch's sparse reward, -1 unless within `distance_threshold`; any leading shape."""
+        d = self.goal_distance(achieved_goal, desired_goal)
+        return -(d > self.config.distance_threshold).astype(jnp.float32)
+
+    def is_success(self, achieved_goal: jax.Array, desired_goal: jax.Array) -> jax.Array:
+        d = self.goal_distance(achieved_goal, desired_goal)
+        return (d < self.config.distance_threshold).astype(jnp.float32)
+
+    # ------------------------------------------------------------------ reset
+    def _sample_object_xy(self, key: jax.Array) -> jax.Array:
+        """Uniform in the square around the gripper, resampled until >= 0.1 m away."""
+        c, r = self._goal_center[:2], self.config.obj_range
+
+        def draw(k: jax.Array) -> jax.Array:
+            return c + jax.random.uniform(k, (2,), minval=-r, maxval=r)
+
+        def too_close(carry: tuple[jax.Array, jax.Array]) -> jax.Array:
+            return jnp.linalg.norm(carry[1] - c) < self.config.object_min_distance
+
+        def redraw(carry: tuple[jax.Array, jax.Array]) -> tuple[jax.Array, jax.Array]:
+            k, sub = jax.random.split(carry[0])
+            return k, draw(sub)
+
+        k, sub = jax.random.split(key)
+        return jax.lax.while_loop(too_close, redraw, (k, draw(sub)))[1]
+
+    def _sample_goal(self, key: jax.Array) -> jax.Array:
+        cfg = self.config
+        k_xyz, k_air, k_h = jax.random.split(key, 3)
+        goal = self._goal_center + jax.random.uniform(
+            k_xyz, (3,), minval=-cfg.target_range, maxval=cfg.target_range
+        )
+        if not cfg.has_object:
+            return goal
+        goal = goal + cfg.target_offset
+        z = jnp.asarray(cfg.height_offset, goal.dtype)
+        if cfg.target_in_the_air:
+            in_air = jax.random.uniform(k_air) < cfg.air_goal_probability
+            z = z + jnp.where(in_air, jax.random.uniform(k_h, maxval=cfg.air_goal_height), 0.0)
+        return goal.at[2].set(z)
+
+    def reset(self, key: jax.Array) -> State:
+        """A new episode: object and goal sampled as FetchX-v4 samples them."""
+        key, k_obj, k_goal = jax.random.split(key, 3)
+        object_xy = self._sample_object_xy(k_obj) if self.config.has_object else None
+        return self.reset_to(key, self._sample_goal(k_goal), object_xy)
+
+    def reset_to(
+        self, key: jax.Array, goal: jax.Array, object_xy: jax.Array | None = None
+    ) -> State:
+        """A new episode with a given goal (and object position, for Push/PickAndPlace):
+        to replay a Gymnasium episode or evaluate on fixed initial conditions."""
+        cfg = self.config
+        if cfg.has_object and object_xy is None:
+            raise ValueError(f"{cfg.scene} has an object: reset_to needs object_xy")
+        qpos = self._data0.qpos
+        body = jnp.asarray(cfg.init_grip_pos, self._body0.dtype) - self._site_offset
+        qpos = qpos.at[self._slide_q : self._slide_q + 3].set(body - self._body0)
+        qpos = qpos.at[jnp.array(self._finger_q)].set(jnp.asarray(cfg.init_finger_qpos))
+        if cfg.has_object:
+            xy = jnp.asarray(object_xy, self._body0.dtype)
+            obj = jnp.concatenate([xy, jnp.array([cfg.height_offset, 1.0, 0.0, 0.0, 0.0])])
+            qpos = qpos.at[self._obj_q : self._obj_q + 7].set(obj)
+        data = self._data0.replace(
+            qpos=qpos,
+            qvel=jnp.zeros_like(self._data0.qvel),
+            mocap_pos=body[None],
+        )
+        goal = jnp.asarray(goal, jnp.result_type(float))
+        obs = self._observe(data, goal)
+        zero = jnp.zeros((), jnp.float32)
+        info = {
+            "is_success": self.is_success(obs["achieved_goal"], goal),
+            "steps": jnp.zeros((), jnp.int32),
+            "truncation": zero,
+            "nan_reset": zero,
+            "rng": key,
+        }
+        metrics = {"nan_resets": jnp.zeros((), jnp.int32)}
+        reward = self.compute_reward(obs["achieved_goal"], goal)
+        return State(data=data, obs=obs, reward=reward, done=zero, metrics=metrics, info=info)
+
+    def state_from_obs(self, obs: dict[str, jax.Array], key: jax.Array | None = None) -> State:
+        """A state whose observation is `obs` (e.g. one logged from FetchX-v4).
+
+        Our simulation state is fully observed: gripper position and velocity, fingers,
+        and the object's pose and velocity are all in the observation, so this inverts
+        the observation map exactly (up to float rounding)."""
+        cfg, dt = self.config, self.config.ctrl_dt
+        o = jnp.asarray(obs["observation"])
+        goal = jnp.asarray(obs["desired_goal"])
+        i_fingers, i_grip_vel, i_finger_vel = (3, 5, 8) if not cfg.has_object else (9, 20, 23)
+        qpos, qvel = self._data0.qpos, self._data0.qvel
+        grip = o[:3]
+        grip_vel = o[i_grip_vel : i_grip_vel + 3] / dt
+        qpos = qpos.at[self._slide_q : self._slide_q + 3].set(
+            grip - self._site_offset - self._body0
+        )
+        qvel = qvel.at[self._slide_v : self._slide_v + 3].set(grip_vel)
+        qpos = qpos.at[jnp.array(self._finger_q)].set(o[i_fingers : i_fingers + 2])
+        qvel = qvel.at[jnp.array(self._finger_v)].set(o[i_finger_vel : i_finger_vel + 2] / dt)
+        if cfg.has_object:
+            quat = euler_to_quat(o[11:14])
+            omega_world = o[17:20] / dt
+            qpos = qpos.at[self._obj_q : self._obj_q + 7].set(jnp.concatenate([o[3:6], quat]))
+            qvel = qvel.at[self._obj_v : self._obj_v + 3].set(o[14:17] / dt + grip_vel)
+            qvel = qvel.at[self._obj_v + 3 : self._obj_v + 6].set(quat_to_mat(quat).T @ omega_world)
+        data = self._data0.replace(qpos=qpos, qvel=qvel, mocap_pos=(grip - self._site_offset)[None])
+        state = self.reset_to(
+            jax.random.PRNGKey(0) if key is None else key,
+            goal,
+            o[3:5] if cfg.has_object else None,
+        )
+        observed = self._observe(data, goal)
+        return state.replace(
+            data=data,
+            obs=observed,
+            reward=self.compute_reward(observed["achieved_goal"], goal),
+            info={**state.info, "is_success": self.is_success(observed["achieved_goal"], goal)},
+        )
+
+    # ------------------------------------------------------------------- step
+    def _physics(self, data: mjx.Data, action: jax.Array) -> mjx.Data:
+        cfg = self.config
+        a = jnp.clip(action, -1.0, 1.0)
+        # Gymnasium first puts the mocap on the gripper body, then offsets it.
+        body = self._body0 + data.qpos[self._slide_q : self._slide_q + 3]
+        site_target = body + self._site_offset + cfg.action_scale * a[:3]
+        site_target = jnp.clip(site_target, self._ws_low, self._ws_high)
+        data = data.replace(mocap_pos=(site_target - self._site_offset)[None])
+        if not cfg.block_gripper:
+            data = data.replace(ctrl=data.qpos[jnp.array(self._actuator_q)] + a[3])
+        data = jax.lax.fori_loop(0, cfg.n_substeps, lambda _, d: mjx.step(self.mjx_model, d), data)
+        if cfg.block_gripper:
+            data = data.replace(qpos=data.qpos.at[jnp.array(self._finger_q)].set(0.0))
+        return data
+
+    def step(self, state: State, action: jax.Array) -> State:
+        data = self._physics(state.data, action)
+        finite = jnp.isfinite(data.qpos).all() & jnp.isfinite(data.qvel).all()
+        goal = state.obs["desired_goal"]
+        obs = self._observe(data, goal)
+        steps = state.info["steps"] + 1
+        done = (steps >= self.config.episode_length).astype(jnp.float32)
+        info = {
+            **state.info,
+            "is_success": self.is_success(obs["achieved_goal"], goal),
+            "steps": steps,
+            "truncation": done,
+            "nan_reset": jnp.zeros((), jnp.float32),
+        }
+        stepped = state.replace(
+            data=data,
+            obs=obs,
+            reward=self.compute_reward(obs["achieved_goal"], goal),
+            done=done,
+            info=info,
+        )
+        return self._replace_if_not_finite(stepped, finite)
+
+    def _replace_if_not_finite(self, stepped: State, finite: jax.Array) -> State:
+        """A non-finite simulation is never returned: count it and start a new episode."""
+        rng, sub = jax.random.split(stepped.info["rng"])
+        fresh = self.reset(sub)
+        fresh = fresh.replace(
+            done=jnp.ones((), jnp.float32),
+            info={**fresh.info, "nan_reset": jnp.ones((), jnp.float32), "rng": rng},
+            metrics={"nan_resets": stepped.metrics["nan_resets"] + 1},
+        )
+        return jax.tree.map(lambda f, s: jnp.where(finite, s, f), fresh, stepped)
+
+    # ------------------------------------------------------------ observation
+    def _observe(self, data: mjx.Data, goal: jax.Array) -> dict[str, jax.Array]:
+        """FetchX-v4's observation dict; velocities are per control step (x ctrl_dt)."""
+        dt = self.config.ctrl_dt
+        qpos, qvel = data.qpos, data.qvel
+        grip_pos = self._body0 + qpos[self._slide_q : self._slide_q + 3] + self._site_offset
+        # The gripper only translates, so the grip site moves with the slide joints.
+        grip_velp = qvel[self._slide_v : self._slide_v + 3] * dt
+        gripper_state = qpos[jnp.array(self._finger_q)]
+        gripper_vel = qvel[jnp.array(self._finger_v)] * dt
+        if not self.config.has_object:
+            observation = jnp.concatenate([grip_pos, gripper_state, grip_velp, gripper_vel])
+            achieved = grip_pos
+        else:
+            object_pos = qpos[self._obj_q : self._obj_q + 3]
+            rot = quat_to_mat(qpos[self._obj_q + 3 : self._obj_q + 7])
+            object_rot = mat_to_euler(rot)
+            # Free joint: linear velocity in world frame, angular velocity in body frame.
+            object_velp = qvel[self._obj_v : self._obj_v + 3] * dt - grip_velp
+            object_velr = rot @ qvel[self._obj_v + 3 : self._obj_v + 6] * dt
+            observation = jnp.concatenate(
+                [
+                    grip_pos,
+                    object_pos,
+                    object_pos - grip_pos,
+                    gripper_state,
+                    object_rot,
+                    object_velp,
+                    object_velr,
+                    grip_velp,
+                    gripper_vel,
+                ]
+            )
+            achieved = object_pos
+        # float32 by default; float64 (FetchX-v4's dtype) when jax_enable_x64 is on.
+        dtype = jnp.result_type(float)
+        return {
+            "observation": observation.astype(dtype),
+            "achieved_goal": achieved.astype(dtype),
+            "desired_goal": goal.astype(dtype),
+        }

@@ -1,0 +1,14 @@
+"""FetchPickAndPlace: grasp a block and bring it to a goal on the table or, half of the
+time, up to 0.45 m above it (FetchPickAndPlace-v4)."""
+
+from envs.base import FetchConfig
+
+DEFAULT_CONFIG = FetchConfig(
+    scene="pick_and_place",
+    has_object=True,
+    block_gripper=False,
+    target_in_the_air=True,
+    init_grip_pos=(1.3419334, 0.74910104, 0.53473345),
+    goal_center=(1.3419337, 0.74910104, 0.53473238),
+    init_finger_qpos=(5.18347259e-06, 6.34405461e-08),
+)

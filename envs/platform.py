@@ -1,0 +1,89 @@
+"""XLA settings that MJX needs on CPU, applied before JAX initialises its backend.
+
+Why: with jax 0.7.1-0.10.x, XLA's CPU fusion emitters make MJX kernels ~100x slower
+on the machines this project runs on, and several host "devices" let `shard_map`
+spread a batch of environments over the cores (about 2x on 2 cores). Both are
+XLA_FLAGS, which XLA reads once, when the first computation starts, so this module
+must run before that. Flags the user already put in XLA_FLAGS are left untouched.
+
+The persistent compilation cache (~/.cache/sicm_jax/xla) saves the 10-40 s MJX
+compiles on every later run. Loading from it makes jaxlib 0.9 log a harmless
+"Target machine feature +prefer-no-gather" error per program, so XLA's C++ log level
+defaults to errors-hidden (TF_CPP_MIN_LOG_LEVEL=3) unless you set it yourself; Python
+exceptions still carry XLA's error messages.
+
+Opt-outs: SICM_KEEP_XLA_FLAGS=1 leaves XLA_FLAGS alone; SICM_CPU_DEVICES=N picks the
+number of host devices; SICM_NO_COMPILATION_CACHE=1 disables the persistent cache.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+
+FUSION_FLAG = "--xla_cpu_use_fusion_emitters"
+DEVICE_COUNT_FLAG = "--xla_force_host_platform_device_count"
+
+
+def _has_flag(flags: str, name: str) -> bool:
+    return any(tok.split("=", 1)[0] == name for tok in flags.split())
+
+
+def xla_flags_with_defaults(flags: str, cpu_devices: int) -> str:
+    """Return `flags` plus our defaults for every flag the caller did not set."""
+    extra = []
+    if not _has_flag(flags, FUSION_FLAG):
+        extra.append(f"{FUSION_FLAG}=false")
+    if cpu_devices > 1 and not _has_flag(flags, DEVICE_COUNT_FLAG):
+        extra.append(f"{DEVICE_COUNT_FLAG}={cpu_devices}")
+    return " ".join([flags.strip(), *extra]).strip()
+
+
+def _backend_started() -> bool:
+    try:
+        from jax._src import xla_bridge
+
+        return bool(getattr(xla_bridge, "_backends", {}))
+    except Exception:  # pragma: no cover - private API moved
+        return False
+
+
+def default_cpu_devices() -> int:
+    env = os.environ.get("SICM_CPU_DEVICES")
+    if env:
+        n = int(env)
+        if n < 1:
+            raise ValueError(f"SICM_CPU_DEVICES must be >= 1, got {env!r}")
+        return n
+    return max(1, min(os.cpu_count() or 1, 8))
+
+
+def configure() -> None:
+    """Set XLA_FLAGS (respecting the user's) and JAX's persistent compilation cache."""
+    if os.environ.get("SICM_NO_COMPILATION_CACHE") != "1":
+        os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")  # before jaxlib loads
+    if os.environ.get("SICM_KEEP_XLA_FLAGS") != "1":
+        new = xla_flags_with_defaults(os.environ.get("XLA_FLAGS", ""), default_cpu_devices())
+        if new != os.environ.get("XLA_FLAGS", "") and _backend_started():
+            warnings.warn(
+                "JAX's backend started before sicm_jax/envs was imported, so the XLA "
+                f"flags {new!r} cannot take effect; MJX may be ~100x slower on CPU. "
+                "Import envs or sicm_jax before running any JAX computation.",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+        os.environ["XLA_FLAGS"] = new
+    if os.environ.get("SICM_NO_COMPILATION_CACHE") != "1":
+        import jax
+
+        if not jax.config.jax_compilation_cache_dir:
+            cache = os.environ.get(
+                "SICM_COMPILATION_CACHE",
+                os.path.join(os.path.expanduser("~"), ".cache", "sicm_jax", "xla"),
+            )
+            jax.config.update("jax_compilation_cache_dir", cache)
+            jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+            jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+configure()

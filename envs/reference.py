@@ -1,0 +1,45 @@
+"""Run Gymnasium-Robotics' own FetchX-v4 envs: the reference our MJX envs are checked
+and fitted against. Gymnasium is imported only when these functions are called."""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable
+
+import numpy as np
+
+GYM_IDS = {
+    "reach": "FetchReach-v4",
+    "push": "FetchPush-v4",
+    "pick_and_place": "FetchPickAndPlace-v4",
+}
+
+
+def make_stock(task: str):
+    """gym.make of the FetchX-v4 id for one of our task names."""
+    import gymnasium as gym
+    import gymnasium_robotics
+
+    warnings.filterwarnings("ignore", module="gymnasium")
+    gym.register_envs(gymnasium_robotics)
+    return gym.make(GYM_IDS[task])
+
+
+def rollout(
+    env, seed: int, policy: Callable[[dict, int], np.ndarray], steps: int = 50
+) -> dict[str, np.ndarray]:
+    """One episode; returns stacked observations (steps+1), actions, rewards, successes."""
+    obs, _ = env.reset(seed=seed)
+    out = {k: [v.copy()] for k, v in obs.items()}
+    actions, rewards, success = [], [], []
+    for t in range(steps):
+        a = np.asarray(policy(obs, t), np.float32)
+        obs, r, _, _, info = env.step(a)
+        for k, v in obs.items():
+            out[k].append(v.copy())
+        actions.append(a)
+        rewards.append(r)
+        success.append(info["is_success"])
+    res = {k: np.array(v) for k, v in out.items()}
+    res.update(actions=np.array(actions), rewards=np.array(rewards), success=np.array(success))
+    return res

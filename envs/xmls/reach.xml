@@ -1,0 +1,27 @@
+<mujoco model="fetch_reach_mjx">
+  <compiler angle="radian" coordinate="local"/>
+  <option timestep="0.01" iterations="4" ls_iterations="8" solver="Newton" cone="pyramidal" jacobian="dense" integrator="Euler">
+    <flag warmstart="enable"/>
+  </option>
+  <worldbody>
+    <geom name="floor0" pos="0.8 0.75 0" size="0.85 0.7 1" type="plane" contype="0" conaffinity="0" rgba="0.2 0.2 0.2 1"/>
+    <body name="floor0" pos="0.8 0.75 0">
+      <site name="target0" pos="0 0 0.5" size="0.02 0.02 0.02" rgba="1 0 0 1" type="sphere"/>
+    </body>
+    <include file="gripper.xml"/>
+    <body pos="1.3 0.75 0.2" name="table0">
+      <geom name="table0" size="0.25 0.35 0.2" type="box" mass="2000" contype="0" conaffinity="0" rgba="0.93 0.93 0.93 1"/>
+    </body>
+  </worldbody>
+  <equality>
+    <!-- Stock: weld, solref="0.02 1". The gripper cannot rotate here, so a point
+         constraint is the same pull with half the rows. Negative solref gives stiffness
+         and damping directly (MuJoCo clamps a time constant to >= 2 sim_dt); the values
+         are fitted so that one 25 Hz step moves the gripper as far as FetchX-v4 does. -->
+    <connect name="mocap_weld" body1="robot0:mocap" body2="robot0:gripper_link" anchor="0 0 0" solimp="0.9 0.95 0.001" solref="-2114 -91.4"/>
+  </equality>
+  <contact>
+    <pair geom1="robot0:r_gripper_finger_link" geom2="table0" condim="4" friction="1 1 0.05 0.01 0.01" margin="0.001" solref="0.015 1" solimp="0.945 0.97 0.0055 0.5 2"/>
+    <pair geom1="robot0:l_gripper_finger_link" geom2="table0" condim="4" friction="1 1 0.05 0.01 0.01" margin="0.001" solref="0.015 1" solimp="0.945 0.97 0.0055 0.5 2"/>
+  </contact>
+</mujoco>

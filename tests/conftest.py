@@ -1,0 +1,84 @@
+"""Shared, compiled fixtures: MJX compiles take 10-40 s, so every test that can reuses
+the same few programs (one set per task, fixed batch shapes)."""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs  # noqa: F401  (XLA flags before JAX starts)
+from envs import reference, scripted
+
+TASKS = ("reach", "push", "pick_and_place")
+N_SCRIPTED = 100  # batch of the scripted-controller program
+N_REPLAY = 16  # batch of the open-loop replay program
+
+
+@functools.cache
+def env_for(task: str):
+    return envs.make(task)
+
+
+@functools.cache
+def stock_for(task: str):
+    return reference.make_stock(task)
+
+
+@functools.cache
+def programs(task: str) -> dict:
+    """Jitted, vmapped programs for one task."""
+    env = env_for(task)
+    controller = scripted.CONTROLLERS[task]
+
+    def scripted_episode(state):
+        def body(s, _):
+            s = env.step(s, controller(s.obs))
+            return s, (s.obs, s.info["is_success"], s.metrics["nan_resets"])
+
+        _, (obs, success, nans) = jax.lax.scan(body, state, None, length=env.episode_length)
+        return obs, success, nans
+
+    def replay(state, actions):
+        def body(s, a):
+            s = env.step(s, a)
+            return s, (s.obs, s.reward, s.info["is_success"], s.metrics["nan_resets"])
+
+        _, out = jax.lax.scan(body, state, actions)
+        return out
+
+    if env.config.has_object:
+        reset_to = jax.vmap(env.reset_to)
+    else:
+        reset_to = jax.vmap(lambda k, g, _: env.reset_to(k, g))
+    return {
+        "reset": jax.jit(jax.vmap(env.reset)),
+        "reset_to": jax.jit(reset_to),
+        "scripted": jax.jit(jax.vmap(scripted_episode)),
+        "replay": jax.jit(jax.vmap(replay)),
+        "step": jax.jit(env.step),
+        "one_step": jax.jit(jax.vmap(lambda obs, a: env.step(env.state_from_obs(obs), a).obs)),
+        "from_obs": jax.jit(jax.vmap(env.state_from_obs)),
+    }
+
+
+def keys(n: int, seed: int = 0) -> jax.Array:
+    return jax.random.split(jax.random.PRNGKey(seed), n)
+
+
+def states_from_stock(task: str, episodes: list[dict]):
+    """Our initial states with the goal and object position of stock episodes."""
+    goals = jnp.asarray(np.stack([e["desired_goal"][0] for e in episodes]))
+    if env_for(task).config.has_object:
+        objs = jnp.asarray(np.stack([e["observation"][0, 3:5] for e in episodes]))
+    else:
+        objs = jnp.zeros((len(episodes), 2))
+    return programs(task)["reset_to"](keys(len(episodes)), goals, objs)
+
+
+@pytest.fixture(params=TASKS)
+def task(request) -> str:
+    return request.param
