@@ -19,6 +19,7 @@ number of host devices; SICM_NO_COMPILATION_CACHE=1 disables the persistent cach
 from __future__ import annotations
 
 import os
+import sys
 import warnings
 
 FUSION_FLAG = "--xla_cpu_use_fusion_emitters"
@@ -58,13 +59,29 @@ def default_cpu_devices() -> int:
     return max(1, min(os.cpu_count() or 1, 8))
 
 
+def _cache_settings() -> dict[str, str]:
+    cache = os.environ.get(
+        "SICM_COMPILATION_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "sicm_jax", "xla")
+    )
+    return {
+        "JAX_COMPILATION_CACHE_DIR": cache,
+        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "1",
+        "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0",
+    }
+
+
 def configure() -> None:
-    """Set XLA_FLAGS (respecting the user's) and JAX's persistent compilation cache."""
-    if os.environ.get("SICM_NO_COMPILATION_CACHE") != "1":
+    """Set XLA_FLAGS (respecting the user's) and JAX's persistent compilation cache.
+
+    Only environment variables are touched, so this imports no JAX: `sicm_jax.deploy`
+    stays importable with numpy alone."""
+    use_cache = os.environ.get("SICM_NO_COMPILATION_CACHE") != "1"
+    if use_cache:
         os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")  # before jaxlib loads
     if os.environ.get("SICM_KEEP_XLA_FLAGS") != "1":
-        new = xla_flags_with_defaults(os.environ.get("XLA_FLAGS", ""), default_cpu_devices())
-        if new != os.environ.get("XLA_FLAGS", "") and _backend_started():
+        old = os.environ.get("XLA_FLAGS", "")
+        new = xla_flags_with_defaults(old, default_cpu_devices())
+        if new != old and "jax" in sys.modules and _backend_started():
             warnings.warn(
                 "JAX's backend started before sicm_jax/envs was imported, so the XLA "
                 f"flags {new!r} cannot take effect; MJX may be ~100x slower on CPU. "
@@ -73,17 +90,19 @@ def configure() -> None:
                 stacklevel=3,
             )
         os.environ["XLA_FLAGS"] = new
-    if os.environ.get("SICM_NO_COMPILATION_CACHE") != "1":
-        import jax
+    if use_cache:
+        settings = _cache_settings()
+        for k, v in settings.items():
+            os.environ.setdefault(k, v)
+        if "jax" in sys.modules:  # imported before us: env vars were already read
+            import jax
 
-        if not jax.config.jax_compilation_cache_dir:
-            cache = os.environ.get(
-                "SICM_COMPILATION_CACHE",
-                os.path.join(os.path.expanduser("~"), ".cache", "sicm_jax", "xla"),
-            )
-            jax.config.update("jax_compilation_cache_dir", cache)
-            jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-            jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+            if not jax.config.jax_compilation_cache_dir:
+                jax.config.update(
+                    "jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"]
+                )
+                jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+                jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
 configure()

@@ -1,0 +1,378 @@
+"""`make_train(config) -> train(key)`: DDPG (+HER, +PER, +S-ICM) as one jitted program.
+
+One *cycle* = rollouts of a batch of vmapped envs for one episode (lax.scan over
+time), buffer insert, normaliser update, a lax.scan over `n_batches` minibatch updates
+(sample with HER/PER, add S-ICM's intrinsic reward, update critic, actor and forward
+model, write back priorities), then the target update. An *epoch* is a scan over
+`n_cycles` cycles followed by deterministic test episodes. `train` scans epochs, so
+`jax.jit(jax.vmap(train))(keys)` runs several seeds in one program.
+
+With `n_workers > 1` each host device is one worker of the original MPI code: its own
+envs, buffer and sum-tree; gradients and normaliser statistics are averaged across
+devices, so parameters stay identical everywhere.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+from jax.sharding import PartitionSpec as P
+
+import envs
+from envs import parallel
+from sicm_jax import buffer as buffer_lib
+from sicm_jax import her, per
+from sicm_jax import normalizer as norm
+from sicm_jax.config import TrainConfig
+from sicm_jax.ddpg import DDPG, DDPGState
+from sicm_jax.icm import SICM, ICMState
+from sicm_jax.rollout import run_episodes
+
+AXIS = parallel.AXIS
+
+
+@struct.dataclass
+class TrainState:
+    learner: DDPGState
+    icm: ICMState | None
+    obs_norm: norm.NormState
+    goal_norm: norm.NormState
+    buffer: buffer_lib.Buffer  # leading axis: worker
+    tree: per.SumTree | None  # leading axis: worker
+    key: jax.Array
+    epoch: jax.Array
+    updates: jax.Array
+    episodes: jax.Array
+    env_nan_resets: jax.Array
+    nan_updates: jax.Array
+
+
+def _state_specs(state: TrainState) -> TrainState:
+    """shard_map specs: per-worker buffers are split over devices, the rest replicated."""
+    rep = lambda x: jax.tree.map(lambda _: P(), x)  # noqa: E731
+    wrk = lambda x: jax.tree.map(lambda _: P(AXIS), x)  # noqa: E731
+    return TrainState(
+        learner=rep(state.learner),
+        icm=rep(state.icm),
+        obs_norm=rep(state.obs_norm),
+        goal_norm=rep(state.goal_norm),
+        buffer=wrk(state.buffer),
+        tree=wrk(state.tree),
+        key=P(),
+        epoch=P(),
+        updates=P(),
+        episodes=P(),
+        env_nan_resets=P(),
+        nan_updates=P(),
+    )
+
+
+class Trainer:
+    """The pieces of a run. `make_train(config)` returns `trainer.train`; `init` and
+    `epoch` are also exposed (jittable) for loops that checkpoint between epochs."""
+
+    def __init__(self, config: TrainConfig, env: Any | None = None):
+        cfg = config.resolve()
+        self.config = cfg
+        self.env = env if env is not None else envs.make(cfg.env)
+        env = self.env
+        self.horizon = env.episode_length
+        self.n_workers = cfg.n_workers
+        if self.n_workers > len(jax.devices()):
+            raise ValueError(
+                f"n_workers={self.n_workers} but only {len(jax.devices())} devices "
+                "(set SICM_CPU_DEVICES before starting Python)"
+            )
+        self.local_envs = cfg.n_envs // self.n_workers
+        self.local_batch = cfg.batch_size // self.n_workers
+        self.local_test = cfg.n_test_episodes // self.n_workers
+        self.local_capacity = max(1, cfg.buffer_size // self.horizon // self.n_workers)
+        if self.local_capacity < self.local_envs:
+            raise ValueError("buffer_size too small for one cycle of episodes per worker")
+        self.obs_goal_size = env.observation_size + env.goal_size
+        self.learner = DDPG(
+            self.obs_goal_size,
+            env.action_size,
+            hidden=cfg.hidden,
+            gamma=cfg.gamma,
+            polyak=cfg.polyak,
+            actor_lr=cfg.actor_lr,
+            critic_lr=cfg.critic_lr,
+            action_l2=cfg.action_l2,
+            noise_eps=cfg.noise_eps,
+            random_eps=cfg.random_eps,
+        )
+        self.sicm = (
+            SICM(self.obs_goal_size, env.action_size, cfg.eta, cfg.forward_hidden, cfg.forward_lr)
+            if cfg.icm
+            else None
+        )
+        self.total_updates = cfg.epochs * cfg.n_cycles * cfg.n_batches
+        axis = AXIS if self.n_workers > 1 else None
+        self._axis = axis
+        if self.n_workers > 1:
+            m = parallel.mesh(self.n_workers)
+            self._cycle = self._sharded(self._cycle_local, m)
+            self._test = self._sharded(self._test_local, m)
+        else:
+            self._cycle = self._unsharded(self._cycle_local)
+            self._test = self._unsharded(self._test_local)
+
+    # ------------------------------------------------------------- plumbing
+    def _sharded(self, fn: Callable, mesh) -> Callable:
+        def run(state: TrainState):
+            specs = _state_specs(state)
+
+            def local(s: TrainState):
+                s = s.replace(buffer=_squeeze(s.buffer), tree=_squeeze(s.tree))
+                s, metrics = fn(s)
+                return s.replace(buffer=_unsqueeze(s.buffer), tree=_unsqueeze(s.tree)), metrics
+
+            return jax.shard_map(
+                local, mesh=mesh, in_specs=(specs,), out_specs=(specs, P()), check_vma=False
+            )(state)
+
+        return run
+
+    def _unsharded(self, fn: Callable) -> Callable:
+        def run(state: TrainState):
+            s = state.replace(buffer=_squeeze(state.buffer), tree=_squeeze(state.tree))
+            s, metrics = fn(s)
+            return s.replace(buffer=_unsqueeze(s.buffer), tree=_unsqueeze(s.tree)), metrics
+
+        return run
+
+    def _worker_key(self, key: jax.Array) -> jax.Array:
+        if self._axis is None:
+            return key
+        return jax.random.fold_in(key, jax.lax.axis_index(self._axis))
+
+    # --------------------------------------------------------------- inputs
+    def obs_goal(self, state: TrainState, obs: jax.Array, goal: jax.Array) -> jax.Array:
+        """Learner input: normalised, clipped o || g."""
+        c = self.config
+        o = norm.normalize(state.obs_norm, jnp.clip(obs, -c.clip_obs, c.clip_obs), c.norm_clip)
+        g = norm.normalize(state.goal_norm, jnp.clip(goal, -c.clip_obs, c.clip_obs), c.norm_clip)
+        return jnp.concatenate([o, g], axis=-1)
+
+    # ----------------------------------------------------------------- init
+    def init(self, key: jax.Array) -> TrainState:
+        env, c = self.env, self.config
+        k_learner, k_icm, k_run = jax.random.split(key, 3)
+        buf = buffer_lib.init(
+            self.local_capacity, self.horizon, env.observation_size, env.goal_size, env.action_size
+        )
+        tree = per.init(self.local_capacity * self.horizon) if c.per else None
+        stack = lambda x: jax.tree.map(
+            lambda a: jnp.broadcast_to(a, (self.n_workers,) + a.shape), x
+        )  # noqa: E731
+        zero = jnp.zeros((), jnp.int32)
+        return TrainState(
+            learner=self.learner.init(k_learner),
+            icm=self.sicm.init(k_icm) if self.sicm else None,
+            obs_norm=norm.init(env.observation_size),
+            goal_norm=norm.init(env.goal_size),
+            buffer=stack(buf),
+            tree=stack(tree),
+            key=k_run,
+            epoch=zero,
+            updates=zero,
+            episodes=zero,
+            env_nan_resets=zero,
+            nan_updates=zero,
+        )
+
+    # ---------------------------------------------------------------- cycle
+    def _cycle_local(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+        c, env = self.config, self.env
+        key, k_cycle = jax.random.split(state.key)
+        k_roll, k_norm, k_upd = jax.random.split(self._worker_key(k_cycle), 3)
+
+        def explore(obs, k):
+            x = self.obs_goal(state, obs["observation"], obs["desired_goal"])
+            return self.learner.explore(state.learner, x, k)
+
+        episodes, info = run_episodes(env, explore, k_roll, self.local_envs)
+        buf, slots = buffer_lib.add(state.buffer, episodes)
+        tree = state.tree
+        if c.per:
+            new = (slots[:, None] * self.horizon + jnp.arange(self.horizon)[None]).reshape(-1)
+            tree = per.set_max(tree, new, c.per_alpha)
+
+        # Normaliser: all new transitions, HER-relabelled, as the original code does.
+        fresh = buffer_lib.Buffer(
+            data=episodes, ptr=jnp.zeros((), jnp.int32), size=jnp.asarray(self.local_envs)
+        )
+        sample = her.sample(
+            fresh, k_norm, self.local_envs * self.horizon, c.future_p, env.compute_reward
+        )
+        obs_norm = norm.update(
+            state.obs_norm, jnp.clip(sample["obs"], -c.clip_obs, c.clip_obs), c.norm_eps, self._axis
+        )
+        goal_norm = norm.update(
+            state.goal_norm,
+            jnp.clip(sample["goal"], -c.clip_obs, c.clip_obs),
+            c.norm_eps,
+            self._axis,
+        )
+        state = state.replace(buffer=buf, tree=tree, obs_norm=obs_norm, goal_norm=goal_norm)
+
+        def update(carry, k):
+            learner, icm, tree, n = carry
+            k_idx, k_rel = jax.random.split(k)
+            if c.per:
+                idx, prob = per.sample(tree, k_idx, self.local_batch)
+                ep, t = idx // self.horizon, idx % self.horizon
+                n_items = buf.size * self.horizon
+                weight = per.importance_weights(
+                    prob, n_items, per.beta_schedule(n, self.total_updates, c.per_beta0)
+                )
+            else:
+                ep, t = her.uniform_indices(buf, k_idx, self.local_batch)
+                weight = jnp.ones(self.local_batch)
+            b = her.relabel(buf, k_rel, ep, t, c.future_p, env.compute_reward)
+            x = self.obs_goal(state, b["obs"], b["goal"])
+            x_next = self.obs_goal(state, b["next_obs"], b["goal"])
+            reward = b["reward"]
+            metrics = {"extrinsic_reward": jnp.mean(reward)}
+            if self.sicm is not None:
+                r_i = self.sicm.intrinsic_reward(icm.params, x, b["action"], x_next)
+                icm, m_icm = self.sicm.update(icm, x, b["action"], x_next, self._axis)
+                reward = reward + r_i
+                metrics.update(
+                    intrinsic_reward=jnp.mean(r_i),
+                    **{k: v for k, v in m_icm.items() if k != "nan_updates"},
+                )
+                nan_icm = m_icm["nan_updates"]
+            else:
+                nan_icm = 0.0
+            batch = {
+                "obs": x,
+                "action": b["action"],
+                "reward": reward,
+                "next_obs": x_next,
+                "weight": weight,
+            }
+            learner, m, td = self.learner.update(learner, batch, self._axis)
+            if c.per:
+                tree = per.update(tree, ep * self.horizon + t, td + c.per_eps, c.per_alpha)
+            metrics.update(
+                m, nan_updates=m["nan_updates"] + nan_icm, her_fraction=jnp.mean(b["her"])
+            )
+            return (learner, icm, tree, n + 1), metrics
+
+        (learner, icm, tree, n), metrics = jax.lax.scan(
+            update,
+            (state.learner, state.icm, state.tree, state.updates),
+            jax.random.split(k_upd, c.n_batches),
+        )
+        learner = self.learner.update_targets(learner)
+        metrics = jax.tree.map(jnp.mean, metrics)
+        metrics["nan_updates"] = metrics["nan_updates"] * c.n_batches
+        train_success = jnp.mean(info["success"])
+        env_nans = jnp.sum(info["nan_resets"])
+        if self._axis is not None:
+            train_success = jax.lax.pmean(train_success, self._axis)
+            env_nans = jax.lax.psum(env_nans, self._axis)
+        if self._axis is not None:
+            metrics = jax.lax.pmean(metrics, self._axis)
+        metrics.update(train_success=train_success, env_nan_resets=env_nans)
+        state = state.replace(
+            learner=learner,
+            icm=icm,
+            tree=tree,
+            key=key,
+            updates=n,
+            episodes=state.episodes + c.n_envs,
+            env_nan_resets=state.env_nan_resets + env_nans,
+            nan_updates=state.nan_updates + metrics["nan_updates"].astype(jnp.int32),
+        )
+        return state, metrics
+
+    # ----------------------------------------------------------------- test
+    def _test_local(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+        key, k_test = jax.random.split(state.key)
+
+        def greedy(obs, _):
+            return self.learner.act(
+                state.learner, self.obs_goal(state, obs["observation"], obs["desired_goal"])
+            )
+
+        _, info = run_episodes(self.env, greedy, self._worker_key(k_test), self.local_test)
+        success = jnp.mean(info["success"])
+        nans = jnp.sum(info["nan_resets"])
+        if self._axis is not None:
+            success, nans = jax.lax.pmean(success, self._axis), jax.lax.psum(nans, self._axis)
+        return state.replace(key=key), {"test_success": success, "test_nan_resets": nans}
+
+    # ---------------------------------------------------------------- epoch
+    def epoch(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+        """n_cycles training cycles, then the deterministic test episodes."""
+        state, cycles = jax.lax.scan(
+            lambda s, _: self._cycle(s), state, None, length=self.config.n_cycles
+        )
+        state, test = self._test(state)
+        metrics = {k: jnp.mean(v) for k, v in cycles.items()}
+        metrics["env_nan_resets"] = jnp.sum(cycles["env_nan_resets"])
+        metrics["nan_updates"] = jnp.sum(cycles["nan_updates"])
+        metrics.update(test)
+        state = state.replace(epoch=state.epoch + 1)
+        metrics.update(
+            epoch=state.epoch, episodes=state.episodes, env_steps=state.episodes * self.horizon
+        )
+        return state, metrics
+
+    def place(self, state: TrainState, seed_axis: bool = False) -> TrainState:
+        """Put a state where `epoch` expects it (per-worker parts split over devices),
+        so that the first call of a jitted `epoch` compiles once, not twice."""
+        if self.n_workers == 1:
+            return state
+        mesh = parallel.mesh(self.n_workers)
+        lead = (None,) if seed_axis else ()
+        specs = _state_specs(state)
+        shard = lambda spec: jax.sharding.NamedSharding(mesh, P(*lead, *spec))  # noqa: E731
+        return jax.tree.map(lambda x, spec: jax.device_put(x, shard(spec)), state, specs)
+
+    def train(self, key: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:
+        """The whole run: metrics have a leading epoch axis."""
+        return jax.lax.scan(
+            lambda s, _: self.epoch(s), self.init(key), None, length=self.config.epochs
+        )
+
+    def policy_params(self, state: TrainState) -> dict[str, Any]:
+        """What deployment needs: actor weights and the normaliser statistics."""
+        return {
+            "actor": state.learner.actor,
+            "obs_norm": state.obs_norm,
+            "goal_norm": state.goal_norm,
+        }
+
+
+def _squeeze(tree):
+    return jax.tree.map(lambda x: x[0], tree)
+
+
+def _unsqueeze(tree):
+    return jax.tree.map(lambda x: x[None], tree)
+
+
+def make_train(config: TrainConfig, env: Any | None = None) -> Callable[[jax.Array], tuple]:
+    """purejaxrl style: returns `train(key)`, pure and jittable; `train.trainer` holds
+    the parts (init, epoch) for loops that stop between epochs."""
+    trainer = Trainer(config, env)
+    train = functools.wraps(trainer.train)(lambda key: trainer.train(key))
+    train.trainer = trainer
+    return train
+
+
+def seed_keys(config: TrainConfig) -> jax.Array:
+    """Keys of the config's seeds: seed, seed+1, ..., seed+seeds-1 (each also runnable alone)."""
+    return jnp.stack([jax.random.PRNGKey(config.seed + i) for i in range(config.seeds)])
+
+
+__all__ = ["TrainState", "Trainer", "make_train", "seed_keys"]

@@ -1,0 +1,48 @@
+"""Config presets and validation."""
+
+from __future__ import annotations
+
+import pytest
+
+from sicm_jax.config import METHODS, TrainConfig, preset
+
+
+def test_presets_switch_the_right_parts():
+    for name, parts in METHODS.items():
+        cfg = preset(name, env="reach")
+        assert (cfg.her, cfg.per, cfg.icm) == (parts["her"], parts["per"], parts["icm"])
+    assert preset("ddpg_her").future_p == pytest.approx(0.8)
+    assert preset("ddpg").future_p == 0.0
+
+
+def test_paper_schedule_and_per_env_values():
+    reach, push = preset("ddpg_her_sicm", "reach"), preset("ddpg_her_sicm", "FetchPush-v4")
+    assert (reach.eta, push.eta) == (0.05, 0.8)
+    assert (reach.epochs, push.epochs) == (25, 200)
+    assert reach.episodes_per_epoch == 400 and reach.batch_size == 1024 and reach.n_batches == 40
+    assert reach.gamma == pytest.approx(0.98)
+    assert push.env == "push"
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        dict(env="slide"),
+        dict(method="td3"),
+        dict(eta=-0.1),
+        dict(epochs=0),
+        dict(seeds=0),
+        dict(n_envs=3, n_workers=2),
+        dict(gamma=1.0),
+    ],
+)
+def test_bad_values_fail_with_a_message(bad):
+    with pytest.raises(ValueError):
+        TrainConfig(**bad).resolve()
+
+
+def test_round_trip_through_dict():
+    cfg = preset("ddpg_her_per", "push", epochs=3)
+    assert TrainConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ValueError, match="unknown"):
+        TrainConfig.from_dict({**cfg.to_dict(), "bogus": 1})

@@ -1,0 +1,79 @@
+"""Learning on MJX FetchReach (CI-sized) and the seeds-vmapped program.
+
+DDPG+HER solves FetchReach in a few hundred episodes in the original code; these runs
+use 5 epochs x 80 episodes (the 'small' schedule) and require >= 90% test success."""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from sicm_jax import make_train, preset, seed_keys
+
+EPOCHS = 5  # x 80 episodes = 400 episodes
+
+
+def _config(method: str, **kw):
+    return preset(method, env="reach", schedule="small", epochs=EPOCHS, buffer_size=100_000, **kw)
+
+
+@functools.cache
+def _vmapped_run(keys_tuple):
+    train = make_train(_config("ddpg_her_per_sicm", seeds=2))
+    state, metrics = jax.jit(jax.vmap(train))(
+        jnp.stack([jax.random.PRNGKey(k) for k in keys_tuple])
+    )
+    return jax.tree.map(np.asarray, metrics)
+
+
+def test_seeds_vmapped_her_per_sicm_solves_reach():
+    m = _vmapped_run((0, 1))
+    assert m["test_success"].shape == (2, EPOCHS)  # [seed, epoch]
+    assert np.all(m["test_success"][:, -1] >= 0.9), m["test_success"]
+    assert np.all(m["episodes"][:, -1] == EPOCHS * 80)
+    assert m["nan_updates"].sum() == 0 and m["env_nan_resets"].sum() == 0
+    assert np.all(m["intrinsic_reward"] > 0) and np.all(m["intrinsic_reward"] <= 0.05 + 1e-6)
+    assert np.all(np.abs(m["her_fraction"] - 0.8) < 0.02)
+
+
+def test_vmapped_seeds_are_independent_and_match_separate_runs():
+    both, other = _vmapped_run((0, 1)), _vmapped_run((7, 1))
+    # Changing seed 0 leaves seed 1's run bit-for-bit unchanged: nothing mixes seeds.
+    for k in both:
+        np.testing.assert_array_equal(both[k][1], other[k][1], err_msg=k)
+    assert not np.array_equal(both["critic_loss"][0], other["critic_loss"][0])
+    # A separate run of seed 1 computes the same thing; batched and unbatched matmuls
+    # round differently (~1e-7), a difference that training amplifies like any chaotic
+    # system: over the first epoch's 400 updates the averages agree to a few percent,
+    # and both runs solve the task.
+    train = make_train(_config("ddpg_her_per_sicm"))
+    _, alone = jax.jit(train)(jax.random.PRNGKey(1))
+    alone = jax.tree.map(np.asarray, alone)
+    for k in ("critic_loss", "actor_loss", "q_mean", "forward_loss", "extrinsic_reward"):
+        np.testing.assert_allclose(alone[k][0], both[k][1][0], rtol=0.05, err_msg=k)
+    assert alone["test_success"][-1] >= 0.9
+
+
+@pytest.mark.parametrize("method,workers", [("ddpg_her", 2), ("ddpg_her_sicm", 1)])
+def test_her_and_her_sicm_solve_reach(method, workers):
+    if workers > len(jax.devices()):
+        pytest.skip("needs 2 host devices")
+    train = make_train(_config(method, n_workers=workers))
+    tr = train.trainer
+    state = tr.place(jax.jit(tr.init)(seed_keys(tr.config)[0]))
+    epoch = jax.jit(tr.epoch)
+    success = []
+    for _ in range(EPOCHS):
+        state, m = epoch(state)
+        success.append(float(m["test_success"]))
+    assert max(success[-2:]) >= 0.9, success
+    if workers > 1:  # parameters stayed identical on both devices
+        shards = [
+            s.data
+            for s in state.learner.actor["params"]["MLP_0"]["Dense_0"]["kernel"].addressable_shards
+        ]
+        assert len(shards) == workers and all(np.array_equal(shards[0], s) for s in shards)
