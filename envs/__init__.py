@@ -15,7 +15,18 @@ from __future__ import annotations
 import importlib
 
 from envs import platform as _platform  # noqa: F401  (XLA flags before JAX starts)
-from envs.registry import GYM_IDS, NAMES, canonical_name, default_config, gym_id, make
+from envs.registry import (
+    ACTION_SCALE,
+    ACTION_SIZE,
+    GOAL_SIZE,
+    GYM_IDS,
+    NAMES,
+    OBSERVATION_LAYOUT,
+    canonical_name,
+    default_config,
+    gym_id,
+    make,
+)
 
 _LAZY = {
     "FetchConfig": "envs.base",
@@ -32,6 +43,10 @@ def __getattr__(name: str):
 
 
 __all__ = [
+    "ACTION_SCALE",
+    "ACTION_SIZE",
+    "GOAL_SIZE",
+    "OBSERVATION_LAYOUT",
     "AutoReset",
     "FetchConfig",
     "FetchEnv",

@@ -15,14 +15,24 @@ GYM_IDS = {
 }
 
 
-def make_stock(task: str):
-    """gym.make of the FetchX-v4 id for one of our task names."""
+def make_gym(env_id: str, **kwargs):
+    """gym.make with Gymnasium-Robotics registered. Its import prints a notice about the
+    Adroit envs (irrelevant to Fetch) on stderr; that one line is kept out of our output."""
+    import contextlib
+    import io
+
     import gymnasium as gym
-    import gymnasium_robotics
 
     warnings.filterwarnings("ignore", module="gymnasium")
+    with contextlib.redirect_stderr(io.StringIO()):
+        import gymnasium_robotics
     gym.register_envs(gymnasium_robotics)
-    return gym.make(GYM_IDS[task])
+    return gym.make(env_id, **kwargs)
+
+
+def make_stock(task: str):
+    """gym.make of the FetchX-v4 id for one of our task names."""
+    return make_gym(GYM_IDS[task])
 
 
 def rollout(

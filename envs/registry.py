@@ -14,6 +14,28 @@ GYM_IDS: dict[str, str] = {
 }
 
 
+# The observation vector, in order: (name, size). FetchX-v4's layout.
+_OBJECT_LAYOUT = (
+    ("grip_pos", 3),
+    ("object_pos", 3),
+    ("object_rel_pos", 3),
+    ("gripper_state", 2),
+    ("object_rot", 3),
+    ("object_velp", 3),
+    ("object_velr", 3),
+    ("grip_velp", 3),
+    ("gripper_vel", 2),
+)
+OBSERVATION_LAYOUT: dict[str, tuple[tuple[str, int], ...]] = {
+    "reach": (("grip_pos", 3), ("gripper_state", 2), ("grip_velp", 3), ("gripper_vel", 2)),
+    "push": _OBJECT_LAYOUT,
+    "pick_and_place": _OBJECT_LAYOUT,
+}
+GOAL_SIZE = 3
+ACTION_SIZE = 4
+ACTION_SCALE = 0.05  # metres of mocap motion per unit action and step
+
+
 def canonical_name(name: str) -> str:
     """'push', 'FetchPush-v4' -> 'push'; anything else is a ValueError naming the choices."""
     if name in NAMES:

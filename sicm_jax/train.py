@@ -311,21 +311,33 @@ class Trainer:
         return state.replace(key=key), {"test_success": success, "test_nan_resets": nans}
 
     # ---------------------------------------------------------------- epoch
-    def epoch(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
-        """n_cycles training cycles, then the deterministic test episodes."""
-        state, cycles = jax.lax.scan(
-            lambda s, _: self._cycle(s), state, None, length=self.config.n_cycles
-        )
-        state, test = self._test(state)
-        metrics = {k: jnp.mean(v) for k, v in cycles.items()}
-        metrics["env_nan_resets"] = jnp.sum(cycles["env_nan_resets"])
-        metrics["nan_updates"] = jnp.sum(cycles["nan_updates"])
+    def cycles(self, state: TrainState, n: int) -> tuple[TrainState, dict[str, jax.Array]]:
+        """n training cycles; metrics stacked over cycles."""
+        return jax.lax.scan(lambda s, _: self._cycle(s), state, None, length=n)
+
+    def test(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+        """Deterministic test episodes (success = is_success at the last step)."""
+        return self._test(state)
+
+    def end_epoch(
+        self, state: TrainState, cycles: dict[str, jax.Array], test: dict[str, jax.Array]
+    ) -> tuple[TrainState, dict[str, jax.Array]]:
+        """Count the epoch and reduce the cycles' metrics (means; sums for NaN counts)."""
+        metrics = {k: jnp.mean(v, axis=-1) for k, v in cycles.items()}
+        metrics["env_nan_resets"] = jnp.sum(cycles["env_nan_resets"], axis=-1)
+        metrics["nan_updates"] = jnp.sum(cycles["nan_updates"], axis=-1)
         metrics.update(test)
         state = state.replace(epoch=state.epoch + 1)
         metrics.update(
             epoch=state.epoch, episodes=state.episodes, env_steps=state.episodes * self.horizon
         )
         return state, metrics
+
+    def epoch(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+        """n_cycles training cycles, then the deterministic test episodes."""
+        state, cycles = self.cycles(state, self.config.n_cycles)
+        state, test = self.test(state)
+        return self.end_epoch(state, cycles, test)
 
     def place(self, state: TrainState, seed_axis: bool = False) -> TrainState:
         """Put a state where `epoch` expects it (per-worker parts split over devices),

@@ -126,3 +126,10 @@ def test_reset_to_uses_given_goal_and_object():
     np.testing.assert_allclose(s.obs["achieved_goal"][:2], [1.25, 0.7])
     with pytest.raises(ValueError, match="object_xy"):
         env.reset_to(jax.random.PRNGKey(0), goal)
+
+
+def test_observation_layout_adds_up(task):
+    env = env_for(task)
+    assert sum(n for _, n in envs.OBSERVATION_LAYOUT[task]) == env.observation_size
+    assert envs.GOAL_SIZE == env.goal_size and envs.ACTION_SIZE == env.action_size
+    assert envs.ACTION_SCALE == env.config.action_scale

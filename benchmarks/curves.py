@@ -1,0 +1,61 @@
+"""Fig. 3 / Fig. 4 style learning curves (mean test success vs training episodes, one
+std over seeds shaded): runs the experiment's grid resumably (or only collects it),
+then draws one PNG per experiment with sicm_jax.plot.
+
+    python benchmarks/curves.py fig3_reach                  # the paper's budget
+    python benchmarks/curves.py fig3_push --epochs 10 --seeds 3 --methods ddpg_her ddpg_her_sicm
+    python benchmarks/curves.py fig3_reach --collect-only
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+import envs  # noqa: F401  (XLA flags first)
+from sicm_jax import experiments as ex
+from sicm_jax.plot import plot
+from sicm_jax.runner import run
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument(
+        "experiment", help="fig3_reach, fig3_push, fig3_pick_and_place, fig4 (experiments/*.json)"
+    )
+    p.add_argument("--methods", nargs="+", default=None, help="subset of the experiment's methods")
+    p.add_argument("--epochs", type=int, default=None, help="cap epochs per run (partial)")
+    p.add_argument("--seeds", type=int, default=None, help="cap seeds per run (partial)")
+    p.add_argument("--root", default="results")
+    p.add_argument("--collect-only", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    args = p.parse_args(argv)
+    experiment = ex.load_experiment(args.experiment)
+    budget = ex.Budget(epochs=args.epochs, seeds=args.seeds)
+    runs = [
+        budget.apply(r)
+        for r in experiment["runs"]
+        if args.methods is None or r["method"] in args.methods
+    ]
+    if not args.collect_only:
+        for r in runs:
+            run(ex.run_config(r), ex.run_dir(args.root, r), quiet=args.quiet)
+    dirs = [
+        ex.run_dir(args.root, r) for r in runs if ex.read_log(ex.run_dir(args.root, r)) is not None
+    ]
+    if not dirs:
+        print("error: no finished run to plot", file=sys.stderr)
+        return 2
+    partial = any(ex.is_partial(r) for r in runs)
+    env = runs[0]["env"]
+    title = f"{experiment['name']}: MJX Fetch {env}" + (" (PARTIAL budget)" if partial else "")
+    out = plot(dirs, os.path.join(args.root, f"{experiment['name']}.png"), title=title)
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,197 @@
+"""Reproduce the paper's Table I: training episodes each method needs to reach a test
+success rate (Reach 100%, Push 100%, PickAndPlace 97.5%; mean over seeds).
+
+Runs (or collects, if already finished) the grid of experiments/table1.json, one
+vmapped multi-seed program per env and method, resumably: re-running picks up every
+run where it stopped. Then writes a markdown table with the paper's numbers beside
+ours, the ratios S-ICM/HER and PER/HER, and the compute time per method.
+
+    python benchmarks/table1.py                                  # the full paper grid
+    python benchmarks/table1.py --envs reach --epochs 10         # partial: labelled so
+    python benchmarks/table1.py --collect-only                   # just rebuild the table
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+import envs  # noqa: F401  (XLA flags first)
+from sicm_jax import experiments as ex
+from sicm_jax.runner import run
+
+METHODS = ("ddpg_her", "ddpg_her_per", "ddpg_her_sicm")
+NAMES = {"ddpg_her": "DDPG+HER", "ddpg_her_per": "DDPG+HER+PER", "ddpg_her_sicm": "DDPG+HER+S-ICM"}
+ENV_NAMES = {"reach": "Reach", "push": "Push", "pick_and_place": "Pick&Place"}
+
+
+def _fmt(n):
+    return f"{n:,}" if n is not None else "not reached"
+
+
+def build_table(
+    root: str, experiment: dict, budget: ex.Budget, envs_: list[str]
+) -> tuple[str, dict]:
+    thresholds = experiment["thresholds"]
+    data: dict = {}
+    for r in experiment["runs"]:
+        if r["env"] not in envs_:
+            continue
+        r = budget.apply(r)
+        log = ex.read_log(ex.run_dir(root, r))
+        entry = {"planned": r, "partial": ex.is_partial(r)}
+        if log is not None:
+            rows = log["rows"]
+            cfg = log["config"]
+            entry.update(
+                epochs_done=len(rows),
+                epochs_planned=cfg["epochs"],
+                seeds=cfg["seeds"],
+                episodes_done=rows[-1]["episodes"],
+                final_success=rows[-1]["test_success_mean"],
+                episodes_to_threshold=ex.episodes_to_threshold(rows, thresholds[r["env"]]),
+                **ex.compute_seconds(rows),
+            )
+        data.setdefault(r["env"], {})[r["method"]] = entry
+
+    lines = [
+        "| method | "
+        + " | ".join(f"{ENV_NAMES[e]} ({thresholds[e]:.1%}) paper | ours" for e in data)
+        + " |",
+        "|---|" + "---:|---:|" * len(data),
+    ]
+    for m in METHODS:
+        cells = []
+        for e in data:
+            d = data[e].get(m, {})
+            ours = _fmt(d.get("episodes_to_threshold")) if "epochs_done" in d else "not run"
+            if "epochs_done" in d and d["episodes_to_threshold"] is None:
+                ours = f"not reached in {d['episodes_done']:,} (final {d['final_success']:.1%})"
+            cells += [_fmt(ex.PAPER_TABLE1[e][m]), ours]
+        lines.append(f"| {NAMES[m]} | " + " | ".join(cells) + " |")
+
+    def ratio(e, a, b, paper):
+        if paper:
+            return ex.PAPER_TABLE1[e][a] / ex.PAPER_TABLE1[e][b]
+        x, y = (
+            data[e].get(a, {}).get("episodes_to_threshold"),
+            data[e].get(b, {}).get("episodes_to_threshold"),
+        )
+        return x / y if x and y else None
+
+    r_fmt = lambda v: f"{v:.2f}" if v is not None else "n/a"  # noqa: E731
+    ratios = [
+        "",
+        "| ratio of episodes | " + " | ".join("paper | ours" for _ in data) + " |",
+        "|---|" + "---:|---:|" * len(data),
+    ]
+    for a, b in (("ddpg_her_sicm", "ddpg_her"), ("ddpg_her_per", "ddpg_her")):
+        ratios.append(
+            f"| {NAMES[a]} / {NAMES[b]} | "
+            + " | ".join(
+                f"{r_fmt(ratio(e, a, b, True))} | {r_fmt(ratio(e, a, b, False))}" for e in data
+            )
+            + " |"
+        )
+    lines += ratios
+    timing = [
+        "",
+        "| compute per epoch (s, all seeds, median) | "
+        + " | ".join(ENV_NAMES[e] for e in data)
+        + " |",
+        "|---|" + "---:|" * len(data),
+    ]
+    for m in METHODS:
+        timing.append(
+            f"| {NAMES[m]} | "
+            + " | ".join(
+                f"{data[e][m]['per_epoch_s']:.0f}" if "per_epoch_s" in data[e].get(m, {}) else "n/a"
+                for e in data
+            )
+            + " |"
+        )
+    sicm_vs_per = []
+    for e in data:
+        s, p = (
+            data[e].get("ddpg_her_sicm", {}).get("per_epoch_s"),
+            data[e].get("ddpg_her_per", {}).get("per_epoch_s"),
+        )
+        sicm_vs_per.append(f"{s / p:.2f}" if s and p else "n/a")
+    timing.append("| S-ICM time / PER time (paper: ~0.6) | " + " | ".join(sicm_vs_per) + " |")
+    lines += timing
+    partial = any(d["partial"] for env in data.values() for d in env.values())
+    done = all(
+        "epochs_done" in d and d["epochs_done"] >= d["epochs_planned"]
+        for env in data.values()
+        for d in env.values()
+    )
+    status = []
+    if partial:
+        status.append(
+            "**PARTIAL**: fewer epochs and/or seeds than the paper's (25 epochs Reach, 200 Push/PickAndPlace, 5 seeds); "
+            "see the per-run budget below."
+        )
+    if not done:
+        status.append("**INCOMPLETE**: some runs have not finished their planned epochs yet.")
+    budget_lines = [
+        "",
+        "| env | method | seeds | epochs done / planned | episodes | final test success |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
+    for e in data:
+        for m, d in data[e].items():
+            if "epochs_done" in d:
+                budget_lines.append(
+                    f"| {e} | {m} | {d['seeds']} | {d['epochs_done']} / {d['epochs_planned']} | {d['episodes_done']:,} | {d['final_success']:.3f} |"
+                )
+            else:
+                budget_lines.append(f"| {e} | {m} | - | not run | - | - |")
+    text = "\n".join([*status, "", *lines, *budget_lines]) + "\n"
+    return text, data
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--experiment", default="table1")
+    p.add_argument("--envs", nargs="+", default=list(ENV_NAMES), choices=list(ENV_NAMES))
+    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
+    p.add_argument("--epochs", type=int, default=None, help="cap epochs per run (partial grid)")
+    p.add_argument("--seeds", type=int, default=None, help="cap seeds per run (partial grid)")
+    p.add_argument("--root", default="results", help="where runs/ and the tables go")
+    p.add_argument(
+        "--collect-only", action="store_true", help="do not train, only rebuild the table"
+    )
+    p.add_argument("--quiet", action="store_true")
+    args = p.parse_args(argv)
+    experiment = ex.load_experiment(args.experiment)
+    budget = ex.Budget(epochs=args.epochs, seeds=args.seeds)
+    t0 = time.time()
+    if not args.collect_only:
+        for r in experiment["runs"]:
+            if r["env"] in args.envs and r["method"] in args.methods:
+                r = budget.apply(r)
+                run(ex.run_config(r), ex.run_dir(args.root, r), quiet=args.quiet)
+    text, data = build_table(args.root, experiment, budget, args.envs)
+    header = (
+        f"# Table I reproduction\n\nCommand: `python benchmarks/table1.py {' '.join(argv if argv is not None else sys.argv[1:])}`  \n"
+        f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores, no GPU; written {time.strftime('%Y-%m-%d %H:%M')}.  \n"
+        "Episodes are training episodes (400 per epoch: the paper's 4 workers x 100), "
+        "taken at the first epoch whose mean test success over seeds reaches the threshold, so our numbers have a resolution of one epoch (400 episodes).\n\n"
+    )
+    os.makedirs(args.root, exist_ok=True)
+    with open(os.path.join(args.root, "table1.md"), "w") as f:
+        f.write(header + text)
+    with open(os.path.join(args.root, "table1.json"), "w") as f:
+        json.dump({"budget": vars(budget), "data": data, "seconds": time.time() - t0}, f, indent=2)
+    print(header + text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

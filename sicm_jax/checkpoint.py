@@ -1,0 +1,42 @@
+"""Checkpoints with orbax-checkpoint: the whole training state (learner, S-ICM, buffers,
+sum-trees, normalisers, PRNG keys), one step per finished epoch.
+
+Orbax writes each step into a temporary directory and renames it only once complete,
+and `latest_step` lists complete steps only, so a run killed while saving resumes
+from the previous epoch: a half-written checkpoint is never loaded.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import jax
+import orbax.checkpoint as ocp
+
+
+class Checkpointer:
+    def __init__(self, directory: str, max_to_keep: int = 2):
+        self.directory = os.path.abspath(directory)
+        self.manager = ocp.CheckpointManager(
+            self.directory,
+            options=ocp.CheckpointManagerOptions(
+                max_to_keep=max_to_keep, create=True, enable_async_checkpointing=False
+            ),
+        )
+
+    def latest_epoch(self) -> int | None:
+        return self.manager.latest_step()
+
+    def save(self, epoch: int, state: Any) -> None:
+        self.manager.save(epoch, args=ocp.args.StandardSave(state))
+        self.manager.wait_until_finished()
+
+    def restore(self, epoch: int, like: Any) -> Any:
+        """Restore into the structure, dtypes and shardings of `like` (a state or its
+        abstract shape), so a resumed run continues on the same devices."""
+        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
+        return self.manager.restore(epoch, args=ocp.args.StandardRestore(abstract))
+
+    def close(self) -> None:
+        self.manager.close()

@@ -1,0 +1,105 @@
+"""Paper experiment grids (experiments/*.json): run them resumably, one vmapped
+multi-seed program per (env, method), and read their logs back.
+
+Used by benchmarks/table1.py and benchmarks/curves.py; the results of every run land
+in ROOT/runs/{env}/{method}/ (config.json, metrics.jsonl, checkpoints/, policies).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from sicm_jax.config import PAPER_EPOCHS, TrainConfig
+
+EXPERIMENTS_DIR = os.path.join(
+    os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "experiments"
+)
+PAPER_SEEDS = 5
+
+# Paper, Table I: episodes needed for the threshold success rate.
+PAPER_TABLE1 = {
+    "reach": {"ddpg_her": 2240, "ddpg_her_per": 1100, "ddpg_her_sicm": 1220},
+    "push": {"ddpg_her": 14400, "ddpg_her_per": 10600, "ddpg_her_sicm": 8500},
+    "pick_and_place": {"ddpg_her": 38200, "ddpg_her_per": 19600, "ddpg_her_sicm": 19500},
+}
+
+
+@dataclass
+class Budget:
+    """Caps for a smaller grid; None keeps the paper's value."""
+
+    epochs: int | None = None
+    seeds: int | None = None
+
+    def apply(self, run: dict[str, Any]) -> dict[str, Any]:
+        run = dict(run)
+        if self.epochs is not None:
+            run["epochs"] = min(run.get("epochs", PAPER_EPOCHS[run["env"]]), self.epochs)
+        if self.seeds is not None:
+            run["seeds"] = min(run.get("seeds", PAPER_SEEDS), self.seeds)
+        return run
+
+
+def load_experiment(name_or_path: str) -> dict[str, Any]:
+    path = (
+        name_or_path
+        if name_or_path.endswith(".json")
+        else os.path.join(EXPERIMENTS_DIR, f"{name_or_path}.json")
+    )
+    if not os.path.exists(path):
+        names = sorted(f[:-5] for f in os.listdir(EXPERIMENTS_DIR) if f.endswith(".json"))
+        raise FileNotFoundError(f"no experiment {name_or_path!r}; available: {', '.join(names)}")
+    with open(path) as f:
+        return json.load(f)
+
+
+def run_config(run: dict[str, Any]) -> TrainConfig:
+    return TrainConfig(**run).resolve()
+
+
+def run_dir(root: str, run: dict[str, Any]) -> str:
+    return os.path.join(root, "runs", run["env"], run["method"])
+
+
+def is_partial(run: dict[str, Any]) -> bool:
+    cfg = run_config(run)
+    return cfg.epochs < PAPER_EPOCHS[cfg.env] or cfg.seeds < PAPER_SEEDS or cfg.schedule != "paper"
+
+
+def read_log(out_dir: str) -> dict[str, Any] | None:
+    """config + metrics rows of a run directory, or None if nothing finished yet."""
+    cfg_path, met_path = (
+        os.path.join(out_dir, "config.json"),
+        os.path.join(out_dir, "metrics.jsonl"),
+    )
+    if not (os.path.exists(cfg_path) and os.path.exists(met_path)):
+        return None
+    with open(cfg_path) as f:
+        config = json.load(f)
+    with open(met_path) as f:
+        rows = [json.loads(line) for line in f if line.strip()]
+    return {"config": config, "rows": rows} if rows else None
+
+
+def episodes_to_threshold(rows: list[dict[str, Any]], threshold: float) -> int | None:
+    """Training episodes at the first epoch whose test success, averaged over seeds,
+    reaches `threshold` (the paper's Table I measure); None if never reached."""
+    for r in rows:
+        if np.mean(r["test_success"]) >= threshold - 1e-9:
+            return int(r["episodes"])
+    return None
+
+
+def compute_seconds(rows: list[dict[str, Any]]) -> dict[str, float]:
+    """Wall time of the logged epochs; the first epoch of each process also compiles,
+    so `per_epoch_s` is the median, which excludes those."""
+    walls = [r["wall_time_s"] for r in rows]
+    return {
+        "total_s": float(np.sum(walls)),
+        "per_epoch_s": float(np.median(walls)) if walls else 0.0,
+    }

@@ -1,0 +1,118 @@
+"""Learning curves like the paper's Fig. 3: mean test success vs training episodes,
+one standard deviation over seeds shaded, one line per method.
+
+    python -m sicm_jax.plot RUN_DIR [RUN_DIR ...] [--out curves.png] [--title T]
+
+Runs of the same method and env (several out_dirs of single seeds, or one vmapped
+multi-seed run) are pooled per method.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from collections import defaultdict
+
+import numpy as np
+
+LABELS = {
+    "ddpg": "DDPG",
+    "ddpg_sicm": "DDPG+S-ICM",
+    "ddpg_her": "DDPG+HER",
+    "ddpg_her_sicm": "DDPG+HER+S-ICM",
+    "ddpg_her_per": "DDPG+HER+PER",
+    "ddpg_her_per_sicm": "DDPG+HER+PER+S-ICM",
+}
+
+
+def load_run(run_dir: str) -> dict:
+    """config + per-seed test success curves [seeds, epochs] and episode counts."""
+    cfg_path, met_path = (
+        os.path.join(run_dir, "config.json"),
+        os.path.join(run_dir, "metrics.jsonl"),
+    )
+    if not (os.path.exists(cfg_path) and os.path.exists(met_path)):
+        raise FileNotFoundError(
+            f"{run_dir} is not a run directory (needs config.json and metrics.jsonl)"
+        )
+    with open(cfg_path) as f:
+        config = json.load(f)
+    with open(met_path) as f:
+        rows = [json.loads(line) for line in f if line.strip()]
+    if not rows:
+        raise ValueError(f"{run_dir} has no finished epoch yet")
+    return {
+        "config": config,
+        "episodes": np.array([r["episodes"] for r in rows]),
+        "success": np.array([r["test_success"] for r in rows]).T,  # [seeds, epochs]
+    }
+
+
+def group_by_method(runs: list[dict]) -> dict[tuple[str, str], dict]:
+    """Pool seeds of runs with the same env and method (truncated to common epochs)."""
+    groups: dict[tuple[str, str], list] = defaultdict(list)
+    for r in runs:
+        groups[(r["config"]["env"], r["config"]["method"])].append(r)
+    out = {}
+    for key, rs in groups.items():
+        n = min(len(r["episodes"]) for r in rs)
+        out[key] = {
+            "episodes": rs[0]["episodes"][:n],
+            "success": np.concatenate([r["success"][:, :n] for r in rs]),
+        }
+    return out
+
+
+def plot(run_dirs: list[str], out: str, title: str | None = None) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = group_by_method([load_run(d) for d in run_dirs])
+    envs_in = sorted({env for env, _ in groups})
+    fig, axes = plt.subplots(1, len(envs_in), figsize=(5.2 * len(envs_in), 3.8), squeeze=False)
+    for ax, env in zip(axes[0], envs_in):
+        for (e, method), g in sorted(groups.items(), key=lambda kv: list(LABELS).index(kv[0][1])):
+            if e != env:
+                continue
+            mean, std = g["success"].mean(0), g["success"].std(0)
+            label = f"{LABELS.get(method, method)} ({g['success'].shape[0]} seeds)"
+            (line,) = ax.plot(g["episodes"], mean, label=label)
+            ax.fill_between(
+                g["episodes"], mean - std, mean + std, color=line.get_color(), alpha=0.2
+            )
+        ax.set_title(title or f"MJX Fetch {env}")
+        ax.set_xlabel("training episodes")
+        ax.set_ylabel("mean test success rate")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m sicm_jax.plot", description=__doc__.split("\n\n")[0]
+    )
+    p.add_argument("run_dirs", nargs="+")
+    p.add_argument("--out", default="curves.png")
+    p.add_argument("--title", default=None)
+    args = p.parse_args(argv)
+    try:
+        path = plot(args.run_dirs, args.out, args.title)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

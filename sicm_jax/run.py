@@ -1,0 +1,165 @@
+"""python -m sicm_jax.run env=push [key=value ...]
+
+Trains one method on one task with every TrainConfig field overridable as key=value,
+in Hydra's override grammar (parsed by OmegaConf, Hydra's config layer): `env=push
+algo=ddpg_her_per seed=3 seeds=5 epochs=50 eta=0.5 hidden=[256,256] out_dir=runs/x`.
+Re-running the same command on an existing out_dir resumes from its last complete
+checkpoint. `--help` lists every option.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import sys
+import typing
+from typing import Any
+
+from envs import platform as _platform  # noqa: F401  (XLA flags before JAX starts)
+from envs.registry import GYM_IDS, NAMES
+from sicm_jax.config import METHODS, SCHEDULES, TrainConfig
+
+ALIASES = {"algo": "method"}
+RUN_OPTIONS: dict[str, tuple[type, Any, str]] = {
+    "out_dir": (str, None, "run directory (default runs/{env}_{method}_seed{seed}[x{seeds}])"),
+    "quiet": (bool, False, "no progress bar; one summary line at the end (CI)"),
+    "chunk_cycles": (int, 5, "cycles per jitted call between progress updates"),
+    "export": (bool, True, "export policy_seed{k}.npz/.json at the end"),
+}
+HELP = {
+    "env": f"task: {', '.join(NAMES)} (or {', '.join(GYM_IDS)})",
+    "method": f"{', '.join(METHODS)} (alias: algo)",
+    "schedule": f"sample budget preset: {', '.join(SCHEDULES)}",
+    "seed": "first seed",
+    "seeds": "number of seeds, trained vmapped in one program",
+    "epochs": "epochs (default: the paper's, 25 Reach / 200 Push, PickAndPlace)",
+    "n_cycles": "cycles per epoch (default: from schedule)",
+    "n_envs": "episodes per cycle, run as parallel envs",
+    "n_batches": "minibatch updates per cycle",
+    "batch_size": "minibatch size over all workers",
+    "n_test_episodes": "deterministic test episodes per epoch",
+    "n_workers": "host devices used as workers (gradient-averaged)",
+    "eta": "S-ICM clip on the intrinsic reward (default: paper's, 0.05 Reach / 0.8 others)",
+}
+
+
+class UsageError(ValueError):
+    pass
+
+
+def _field_types() -> dict[str, Any]:
+    hints = typing.get_type_hints(TrainConfig)
+    return {f.name: hints[f.name] for f in dataclasses.fields(TrainConfig)}
+
+
+def _coerce(key: str, value: Any, kind: Any) -> Any:
+    """Check and convert one parsed override to the field's type."""
+    args = [a for a in typing.get_args(kind) if a is not type(None)]
+    optional = type(None) in typing.get_args(kind)
+    if value is None:
+        if optional or kind is str:
+            return None
+        raise UsageError(f"{key} cannot be null")
+    base = args[0] if optional and len(args) == 1 else kind
+    origin = typing.get_origin(base)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)) or not all(
+            isinstance(v, int) and not isinstance(v, bool) for v in value
+        ):
+            raise UsageError(f"{key} must be a list of integers like [256,256], got {value!r}")
+        return tuple(value)
+    if base is bool:
+        if not isinstance(value, bool):
+            raise UsageError(f"{key} must be true or false, got {value!r}")
+        return value
+    if base is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise UsageError(f"{key} must be an integer, got {value!r}")
+        return value
+    if base is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise UsageError(f"{key} must be a number, got {value!r}")
+        return float(value)
+    if base is str:
+        return str(value)
+    raise UsageError(f"cannot set {key} from the command line")
+
+
+def parse(argv: list[str]) -> tuple[TrainConfig, dict[str, Any]]:
+    """key=value overrides -> (resolved TrainConfig, run options). Raises UsageError
+    naming the valid choices for anything it cannot accept."""
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    for a in argv:
+        if "=" not in a or a.startswith("="):
+            raise UsageError(f"expected key=value, got {a!r} (see --help)")
+    try:
+        parsed = OmegaConf.to_container(OmegaConf.from_dotlist(argv))
+    except OmegaConfBaseException as e:
+        raise UsageError(f"cannot parse overrides: {e}") from None
+    types = _field_types()
+    valid = sorted([*types, *RUN_OPTIONS, *ALIASES])
+    config_kw, options = {}, {k: v[1] for k, v in RUN_OPTIONS.items()}
+    for raw_key, value in parsed.items():
+        key = ALIASES.get(raw_key, raw_key)
+        if key in RUN_OPTIONS:
+            kind = RUN_OPTIONS[key][0]
+            options[key] = _coerce(key, value, str | None if kind is str else kind)
+        elif key in types:
+            config_kw[key] = _coerce(key, value, types[key])
+        else:
+            close = difflib.get_close_matches(raw_key, valid, n=3)
+            hint = f" (did you mean {', '.join(close)}?)" if close else ""
+            raise UsageError(f"unknown option {raw_key!r}{hint}; valid options: {', '.join(valid)}")
+    try:
+        config = TrainConfig(**config_kw).resolve()
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    if options["out_dir"] is None:
+        seeds = f"x{config.seeds}" if config.seeds > 1 else ""
+        options["out_dir"] = f"runs/{config.env}_{config.method}_seed{config.seed}{seeds}"
+    if options["chunk_cycles"] < 1:
+        raise UsageError("chunk_cycles must be >= 1")
+    return config, options
+
+
+def help_text() -> str:
+    lines = [__doc__.strip(), "", "Options (key=value):"]
+    defaults = TrainConfig()
+    for f in dataclasses.fields(TrainConfig):
+        d = getattr(defaults, f.name)
+        lines.append(f"  {f.name:<18} default {d!r:<22} {HELP.get(f.name, '')}".rstrip())
+    lines.append("")
+    for k, (_, d, h) in RUN_OPTIONS.items():
+        lines.append(f"  {k:<18} default {d!r:<22} {h}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if any(a in ("-h", "--help") for a in argv):
+        print(help_text())
+        return 0
+    try:
+        config, options = parse(argv)
+        from sicm_jax.runner import run
+
+        run(
+            config,
+            options["out_dir"],
+            quiet=options["quiet"],
+            chunk_cycles=options["chunk_cycles"],
+            export_policies=options["export"],
+        )
+    except UsageError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except ValueError as e:  # e.g. an out_dir holding a different run
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

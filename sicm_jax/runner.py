@@ -1,0 +1,190 @@
+"""A real training run on disk: seeds vmapped in one program, a progress bar, per-epoch
+metrics (JSONL) next to the resolved config, orbax checkpoints every epoch, automatic
+resume, and the exported policies at the end. The CLI (`sicm_jax.run`) and the
+benchmark scripts are thin layers over `run`.
+
+Layout of `out_dir`:
+    config.json        the resolved TrainConfig (what ran, every default filled in)
+    metrics.jsonl      one line per finished epoch, per-seed values as lists
+    checkpoints/       orbax steps, one per epoch (the last two are kept)
+    policy_seed{k}.npz/.json   exported actor + normaliser per seed (sicm_jax.export)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm.auto import tqdm
+
+from sicm_jax import export
+from sicm_jax.checkpoint import Checkpointer
+from sicm_jax.config import TrainConfig
+from sicm_jax.train import make_train, seed_keys
+
+# Fault injection for the resume tests: exit abruptly after this many cycle chunks.
+CRASH_ENV = "SICM_CRASH_AFTER_CHUNKS"
+# Fields that may change between a run and its continuation in the same out_dir.
+RESUMABLE_CHANGES = {"epochs"}
+
+
+@dataclasses.dataclass
+class RunResult:
+    out_dir: str
+    config: TrainConfig
+    history: list[dict[str, Any]]
+    policies: list[str]
+
+
+def _check_same_run(out_dir: str, config: TrainConfig) -> None:
+    path = os.path.join(out_dir, "config.json")
+    if not os.path.exists(path):
+        return
+    with open(path) as f:
+        old = TrainConfig.from_dict(json.load(f)).to_dict()
+    new = config.to_dict()
+    diff = {
+        k: (old.get(k), new[k]) for k in new if old.get(k) != new[k] and k not in RESUMABLE_CHANGES
+    }
+    if diff:
+        lines = ", ".join(f"{k}: {a!r} -> {b!r}" for k, a, b in ((k, *v) for k, v in diff.items()))
+        raise ValueError(
+            f"{out_dir} holds a run with a different config ({lines}); resume it with the same "
+            "settings or choose another out_dir"
+        )
+
+
+def _read_history(path: str, upto_epoch: int) -> list[dict[str, Any]]:
+    """Metric lines of epochs <= upto_epoch; later lines (written before a crash that
+    lost their checkpoint) are dropped and recomputed identically on resume."""
+    if not os.path.exists(path):
+        return []
+    with open(path) as f:
+        rows = [json.loads(line) for line in f if line.strip()]
+    return [r for r in rows if r["epoch"] <= upto_epoch]
+
+
+def _write_history(path: str, rows: list[dict[str, Any]]) -> None:
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        for r in rows:
+            f.write(json.dumps(r) + "\n")
+    os.replace(tmp, path)
+
+
+def _chunk_sizes(n_cycles: int, chunk: int) -> list[int]:
+    sizes = [chunk] * (n_cycles // chunk)
+    return sizes + ([n_cycles % chunk] if n_cycles % chunk else [])
+
+
+def epoch_row(metrics: dict[str, np.ndarray], wall: float, seeds: int) -> dict[str, Any]:
+    """One metrics.jsonl line from the vmapped epoch metrics ([seed] arrays)."""
+    per_seed = lambda k: [float(v) for v in np.asarray(metrics[k]).reshape(seeds)]  # noqa: E731
+    row: dict[str, Any] = {
+        "epoch": int(np.asarray(metrics["epoch"]).reshape(-1)[0]),
+        "episodes": int(np.asarray(metrics["episodes"]).reshape(-1)[0]),
+        "env_steps": int(np.asarray(metrics["env_steps"]).reshape(-1)[0]),
+    }
+    for k in sorted(metrics):
+        if k not in row:
+            row[k] = per_seed(k)
+    row["test_success_mean"] = float(np.mean(row["test_success"]))
+    row["wall_time_s"] = wall
+    return row
+
+
+def run(
+    config: TrainConfig,
+    out_dir: str,
+    *,
+    quiet: bool = False,
+    chunk_cycles: int = 5,
+    export_policies: bool = True,
+) -> RunResult:
+    """Train (or resume) `config` in `out_dir`. Deterministic given the config's seed:
+    a run interrupted at any point and re-run with the same arguments ends in the same
+    state as an uninterrupted one."""
+    config = config.resolve()
+    os.makedirs(out_dir, exist_ok=True)
+    _check_same_run(out_dir, config)
+    with open(os.path.join(out_dir, "config.json"), "w") as f:
+        json.dump(config.to_dict(), f, indent=2)
+    metrics_path = os.path.join(out_dir, "metrics.jsonl")
+    trainer = make_train(config).trainer
+    keys = seed_keys(config)
+    ckpt = Checkpointer(os.path.join(out_dir, "checkpoints"))
+
+    state = trainer.place(jax.jit(jax.vmap(trainer.init))(keys), seed_axis=True)
+    start = ckpt.latest_epoch() or 0
+    if start:
+        state = ckpt.restore(start, state)
+    history = _read_history(metrics_path, start)
+    _write_history(metrics_path, history)
+
+    chunks = _chunk_sizes(config.n_cycles, max(1, min(chunk_cycles, config.n_cycles)))
+    cycle_fns = {n: jax.jit(jax.vmap(lambda s, n=n: trainer.cycles(s, n))) for n in set(chunks)}
+    test_fn = jax.jit(jax.vmap(trainer.test))
+    end_fn = jax.jit(jax.vmap(trainer.end_epoch))
+    crash_after = int(os.environ.get(CRASH_ENV, "0"))
+    chunks_done = 0
+
+    bar = tqdm(
+        total=config.epochs * config.n_cycles,
+        initial=start * config.n_cycles,
+        disable=quiet,
+        unit="cycle",
+        desc=f"{config.env} {config.method} x{config.seeds}",
+        dynamic_ncols=True,
+    )
+    for _ in range(start, config.epochs):
+        t0 = time.perf_counter()
+        parts = []
+        for n in chunks:
+            state, m = cycle_fns[n](state)
+            parts.append(m)
+            jax.block_until_ready(m)
+            bar.update(n)
+            chunks_done += 1
+            if crash_after and chunks_done >= crash_after:
+                os._exit(3)  # simulated crash: no cleanup, nothing flushed
+        cycles = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=1), *parts)
+        state, test = test_fn(state)
+        state, metrics = end_fn(state, cycles, test)
+        metrics = jax.tree.map(np.asarray, metrics)
+        row = epoch_row(metrics, time.perf_counter() - t0, config.seeds)
+        # env steps of this epoch, all seeds, per second of wall time
+        row["env_steps_per_s"] = (
+            config.seeds * config.episodes_per_epoch * trainer.horizon / row["wall_time_s"]
+        )
+        history.append(row)
+        with open(metrics_path, "a") as f:  # metrics first, then the checkpoint (see _read_history)
+            f.write(json.dumps(row) + "\n")
+        ckpt.save(row["epoch"], state)
+        bar.set_postfix(
+            test_success=f"{row['test_success_mean']:.2f}",
+            steps_s=f"{row['env_steps_per_s']:,.0f}",
+        )
+    bar.close()
+    ckpt.close()
+
+    policies = []
+    if export_policies:
+        for k in range(config.seeds):
+            seed_state = jax.tree.map(lambda x, k=k: x[k], state)
+            path = os.path.join(out_dir, f"policy_seed{config.seed + k}")
+            policies.append(
+                export.write(path, trainer.policy_params(seed_state), config, trainer.env)
+            )
+    if quiet and history:
+        last = history[-1]
+        print(
+            f"{config.env} {config.method} seeds={config.seeds}: epoch {last['epoch']}, "
+            f"test success {last['test_success_mean']:.3f} ({out_dir})"
+        )
+    return RunResult(out_dir=out_dir, config=config, history=history, policies=policies)

@@ -1,0 +1,171 @@
+"""Export and the numpy deployment runner: pickle-free files, numpy-only import, the
+same actions as the JAX actor, clear errors, and a policy trained in MJX that solves
+Gymnasium-Robotics' own FetchReach-v4."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from sicm_jax import preset
+from sicm_jax.deploy import FORMAT_VERSION, Policy, PolicyFormatError
+from sicm_jax.runner import run
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("deploy") / "reach")
+    config = preset("ddpg_her", env="reach", schedule="small", epochs=5, buffer_size=100_000)
+    result = run(config, out, quiet=True)
+    return result, out
+
+
+def test_policy_matches_the_jax_actor(trained):
+    result, out = trained
+    from sicm_jax.checkpoint import Checkpointer
+    from sicm_jax.train import make_train, seed_keys
+
+    trainer = make_train(result.config).trainer
+    ckpt = Checkpointer(os.path.join(out, "checkpoints"))
+    state = ckpt.restore(ckpt.latest_epoch(), jax.vmap(trainer.init)(seed_keys(result.config)))
+    state = jax.tree.map(lambda x: x[0], state)
+    rng = np.random.default_rng(0)
+    obs = (
+        np.asarray(state.obs_norm.mean)
+        + rng.normal(size=(256, 10)) * 3 * np.asarray(state.obs_norm.std)
+    ).astype(np.float32)
+    obs[:5] *= 1000  # exercises the raw +-200 clip and the +-5 normalised clip
+    goal = (np.asarray(state.goal_norm.mean) + rng.normal(size=(256, 3)) * 0.2).astype(np.float32)
+    want = np.asarray(
+        trainer.learner.act(
+            state.learner, trainer.obs_goal(state, jnp.asarray(obs), jnp.asarray(goal))
+        )
+    )
+    policy = Policy.load(result.policies[0])
+    np.testing.assert_allclose(policy(obs, goal), want, atol=1e-5)
+    np.testing.assert_allclose(policy(obs[3], goal[3]), want[3], atol=1e-5)  # unbatched call
+
+
+def test_deploy_imports_with_numpy_alone(trained):
+    _, out = trained
+    code = (
+        "import sys\n"
+        "class Block:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name.split('.')[0] in ('jax', 'jaxlib', 'flax', 'mujoco', 'optax', 'orbax'):\n"
+        "            raise ImportError('blocked: ' + name)\n"
+        "sys.meta_path.insert(0, Block())\n"
+        "import numpy as np\n"
+        "from sicm_jax.deploy import Policy\n"
+        f"p = Policy.load({os.path.join(out, 'policy_seed0')!r}, expect_env='FetchReach-v4')\n"
+        "a = p(np.zeros(10, np.float32), np.array([1.3, 0.75, 0.6], np.float32))\n"
+        "assert a.shape == (4,) and np.all(np.abs(a) <= 1)\n"
+        "print('OK')\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and "OK" in res.stdout, res.stderr
+
+
+def test_mjx_trained_policy_solves_gymnasium_fetchreach(trained):
+    _, out = trained
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "sicm_jax.deploy",
+            os.path.join(out, "policy_seed0"),
+            "env=FetchReach-v4",
+            "episodes=50",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert res.returncode == 0, res.stderr
+    rate = float(res.stdout.split("success rate ")[1].split()[0])
+    assert rate >= 0.9, res.stdout
+
+
+def test_robot_loop_example_with_frame_transforms(trained):
+    _, out = trained
+    from sicm_jax.examples import robot_loop
+
+    assert robot_loop.run(os.path.join(out, "policy_seed0"), episodes=10) >= 0.9
+
+
+def test_export_command_from_checkpoint(trained):
+    _, out = trained
+    res = subprocess.run(
+        [sys.executable, "-m", "sicm_jax.export", out, "--out", os.path.join(out, "again")],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert res.returncode == 0, res.stderr
+    a, b = np.load(os.path.join(out, "again.npz")), np.load(os.path.join(out, "policy_seed0.npz"))
+    assert sorted(a.files) == sorted(b.files) and all(np.array_equal(a[k], b[k]) for k in a.files)
+    assert (
+        subprocess.run(
+            [sys.executable, "-m", "sicm_jax.export", out, "--seed", "3"],
+            capture_output=True,
+            text=True,
+        ).returncode
+        == 2
+    )
+
+
+def test_files_are_plain_and_bad_files_fail_clearly(trained, tmp_path):
+    _, out = trained
+    base = os.path.join(out, "policy_seed0")
+    with np.load(base + ".npz", allow_pickle=False) as z:  # no pickled objects inside
+        assert all(z[k].dtype == np.float32 for k in z.files)
+    with open(base + ".json") as f:
+        meta = json.load(f)
+    assert (
+        meta["env"] == "reach"
+        and meta["format_version"] == FORMAT_VERSION
+        and meta["action_scale"] == 0.05
+    )
+    with pytest.raises(PolicyFormatError, match="observation layout"):
+        Policy.load(base, expect_env="push")
+    newer = str(tmp_path / "newer")
+    os.link(base + ".npz", newer + ".npz")
+    with open(newer + ".json", "w") as f:
+        json.dump({**meta, "format_version": FORMAT_VERSION + 1}, f)
+    with pytest.raises(PolicyFormatError, match="upgrade"):
+        Policy.load(newer)
+    with open(newer + ".json", "w") as f:
+        json.dump({**meta, "observation_size": 25}, f)
+    with pytest.raises(PolicyFormatError):
+        Policy.load(newer)
+    with pytest.raises(FileNotFoundError):
+        Policy.load(str(tmp_path / "missing"))
+    bad = subprocess.run(
+        [sys.executable, "-m", "sicm_jax.deploy", base, "env=FetchPush-v4", "episodes=1"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert bad.returncode == 2 and "observation layout" in bad.stderr
+
+
+def test_plot_draws_learning_curves(trained, tmp_path):
+    _, out = trained
+    png = str(tmp_path / "curves.png")
+    res = subprocess.run(
+        [sys.executable, "-m", "sicm_jax.plot", out, "--out", png],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert res.returncode == 0, res.stderr
+    with open(png, "rb") as f:
+        assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+    assert os.path.getsize(png) > 10_000
