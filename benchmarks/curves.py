@@ -9,11 +9,14 @@ then draws one PNG per experiment with sicm_jax.plot.
 
 from __future__ import annotations
 
+import envs  # noqa: F401  (XLA flags and log level: before JAX loads)
+
+# isort: split
+
 import argparse
 import os
 import sys
 
-import envs  # noqa: F401  (XLA flags first)
 from sicm_jax import experiments as ex
 from sicm_jax.plot import plot
 from sicm_jax.runner import run

@@ -12,6 +12,10 @@ after 50 steps (the reset is included in the time).
 
 from __future__ import annotations
 
+import envs  # noqa: F401  (XLA flags and log level: before JAX loads)
+
+# isort: split
+
 import argparse
 import json
 import os
@@ -22,7 +26,6 @@ import time
 import jax
 import numpy as np
 
-import envs  # noqa: F401  (XLA flags first)
 from envs import parallel
 
 GYM_IDS = {

@@ -8,6 +8,10 @@ changing sim_dt or the solver settings.
 
 from __future__ import annotations
 
+import envs  # noqa: F401  (XLA flags and log level: before JAX loads)
+
+# isort: split
+
 import argparse
 import json
 import time
@@ -17,7 +21,6 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.optimize import minimize
 
-import envs  # noqa: F401  (XLA flags first)
 from envs import reference
 
 TASKS = ("reach", "push", "pick_and_place")
@@ -29,32 +32,11 @@ BODIES = (
 )
 
 
-def action_specs(seed: int, n: int = 5) -> list:
-    """Random walks and noisy reaching towards targets in the goal region."""
-    rng = np.random.default_rng(seed)
-    specs = [rng.uniform(-1, 1, (50, 4)) * 0.5 for _ in range(n)]
-    for _ in range(n):
-        targets = rng.uniform([1.2, 0.6, 0.45], [1.48, 0.9, 0.75], (5, 3))
-        specs.append((targets, rng.normal(0, 0.2, (50, 4))))
-    return specs
-
-
-def policy(spec):
-    def act(obs, t):
-        if isinstance(spec, tuple):
-            targets, noise = spec
-            grip = obs["observation"][:3]
-            a = np.r_[np.clip((targets[t // 10] - grip) * 10, -1, 1), 0.5] + noise[t]
-            return np.clip(a, -1, 1)
-        return spec[t]
-
-    return act
-
-
 def stock_episodes(task: str, seed: int) -> list[dict]:
     env = reference.make_stock(task)
     return [
-        reference.rollout(env, 1000 * seed + i, policy(s)) for i, s in enumerate(action_specs(seed))
+        reference.rollout(env, 1000 * seed + i, pol)
+        for i, pol in enumerate(reference.replay_policies(seed, 10))
     ]
 
 

@@ -13,6 +13,10 @@ ours, the ratios S-ICM/HER and PER/HER, and the compute time per method.
 
 from __future__ import annotations
 
+import envs  # noqa: F401  (XLA flags and log level: before JAX loads)
+
+# isort: split
+
 import argparse
 import json
 import os
@@ -20,7 +24,6 @@ import platform
 import sys
 import time
 
-import envs  # noqa: F401  (XLA flags first)
 from sicm_jax import experiments as ex
 from sicm_jax.runner import run
 

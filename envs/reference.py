@@ -53,3 +53,26 @@ def rollout(
     res = {k: np.array(v) for k, v in out.items()}
     res.update(actions=np.array(actions), rewards=np.array(rewards), success=np.array(success))
     return res
+
+
+def replay_policies(seed: int, n: int) -> list[Callable[[dict, int], np.ndarray]]:
+    """Open-loop-replayable test motions: n/2 random walks (uniform actions x 0.5) and
+    n/2 noisy reaching towards targets in the goal region, with finger commands."""
+    rng = np.random.default_rng(seed)
+    specs = [rng.uniform(-1, 1, (50, 4)) * 0.5 for _ in range(n // 2)]
+    for _ in range(n - n // 2):
+        specs.append(
+            (rng.uniform([1.2, 0.6, 0.45], [1.48, 0.9, 0.75], (5, 3)), rng.normal(0, 0.2, (50, 4)))
+        )
+
+    def policy(spec):
+        def act(obs, t):
+            if isinstance(spec, tuple):
+                targets, noise = spec
+                a = np.r_[np.clip((targets[t // 10] - obs["observation"][:3]) * 10, -1, 1), 0.5]
+                return np.clip(a + noise[t], -1, 1)
+            return spec[t]
+
+        return act
+
+    return [policy(s) for s in specs]

@@ -3,6 +3,10 @@ the same few programs (one set per task, fixed batch shapes)."""
 
 from __future__ import annotations
 
+import envs  # noqa: F401  (XLA flags and log level: before JAX loads)
+
+# isort: split
+
 import functools
 
 import jax
@@ -10,7 +14,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import envs  # noqa: F401  (XLA flags before JAX starts)
 from envs import reference, scripted
 
 TASKS = ("reach", "push", "pick_and_place")

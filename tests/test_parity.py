@@ -109,28 +109,6 @@ def _sampled_quantities(task, ours, theirs):
         yield "object_xy", ours["achieved_goal"][:, :2], theirs["achieved_goal"][:, :2]
 
 
-def _replay_actions(seed: int, n: int):
-    """Random walks and noisy reaching, with finger commands; 50 steps each."""
-    rng = np.random.default_rng(seed)
-    specs = [rng.uniform(-1, 1, (50, 4)) * 0.5 for _ in range(n // 2)]
-    for _ in range(n - n // 2):
-        specs.append(
-            (rng.uniform([1.2, 0.6, 0.45], [1.48, 0.9, 0.75], (5, 3)), rng.normal(0, 0.2, (50, 4)))
-        )
-
-    def policy(spec):
-        def act(obs, t):
-            if isinstance(spec, tuple):
-                targets, noise = spec
-                a = np.r_[np.clip((targets[t // 10] - obs["observation"][:3]) * 10, -1, 1), 0.5]
-                return np.clip(a + noise[t], -1, 1)
-            return spec[t]
-
-        return act
-
-    return [policy(s) for s in specs]
-
-
 @pytest.fixture(scope="module")
 def replay_episodes():
     cache = {}
@@ -138,7 +116,7 @@ def replay_episodes():
     def get(task):
         if task not in cache:
             stock = stock_for(task)
-            pols = _replay_actions(5, N_REPLAY)
+            pols = reference.replay_policies(5, N_REPLAY)
             cache[task] = [reference.rollout(stock, 500 + i, pol) for i, pol in enumerate(pols)]
         return cache[task]
 
