@@ -4,6 +4,7 @@ runs with numpy alone: `NAME.npz` (actor weights, normaliser statistics) and
 shape, library versions).
 
     python -m sicm_jax.export RUN_DIR [--seed K] [--epoch E] [--out PATH]
+    python -m sicm_jax.export RUN_DIR/checkpoints/E [--seed K] [--out PATH]
 """
 
 from __future__ import annotations
@@ -81,6 +82,19 @@ def write(path: str, policy_params: dict, config, env) -> str:
     return path
 
 
+def _split_checkpoint_path(path: str, epoch: int | None) -> tuple[str, int | None]:
+    """RUN_DIR/checkpoints/E (a checkpoint) -> (RUN_DIR, E); a run directory as is."""
+    path = os.path.abspath(path)
+    parent, name = os.path.split(path)
+    if os.path.basename(parent) == "checkpoints" and name.isdigit():
+        if epoch is not None and epoch != int(name):
+            raise ValueError(
+                f"{path} is the checkpoint of epoch {name}, but --epoch {epoch} was given"
+            )
+        return os.path.dirname(parent), int(name)
+    return path, epoch
+
+
 def export_run(
     run_dir: str, seed_index: int = 0, epoch: int | None = None, out: str | None = None
 ) -> str:
@@ -91,6 +105,7 @@ def export_run(
     from sicm_jax.config import TrainConfig
     from sicm_jax.train import make_train, seed_keys
 
+    run_dir, epoch = _split_checkpoint_path(run_dir, epoch)
     cfg_path = os.path.join(run_dir, "config.json")
     if not os.path.exists(cfg_path):
         raise FileNotFoundError(f"{run_dir} has no config.json: not a sicm_jax run directory")
@@ -117,7 +132,9 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="python -m sicm_jax.export", description=__doc__.split("\n\n")[0]
     )
-    p.add_argument("run_dir", help="a run directory written by python -m sicm_jax.run")
+    p.add_argument(
+        "run_dir", help="a run directory of python -m sicm_jax.run, or one of its checkpoints/E"
+    )
     p.add_argument(
         "--seed", type=int, default=0, help="index of the seed within the run (default 0)"
     )
