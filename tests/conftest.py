@@ -85,3 +85,18 @@ def states_from_stock(task: str, episodes: list[dict]):
 @pytest.fixture(params=TASKS)
 def task(request) -> str:
     return request.param
+
+
+@pytest.fixture(scope="session")
+def reach_run(tmp_path_factory):
+    """One CLI-equivalent DDPG+HER run on Reach (400 episodes, 2 device workers when the
+    host has them), shared by the learning, export and deployment tests."""
+    from sicm_jax import preset
+    from sicm_jax.runner import run
+
+    workers = 2 if len(jax.devices()) >= 2 else 1
+    config = preset(
+        "ddpg_her", env="reach", schedule="small", epochs=5, buffer_size=100_000, n_workers=workers
+    )
+    out = str(tmp_path_factory.mktemp("reach_run") / "ddpg_her")
+    return run(config, out, quiet=True), out

@@ -14,17 +14,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sicm_jax import preset
 from sicm_jax.deploy import FORMAT_VERSION, Policy, PolicyFormatError
-from sicm_jax.runner import run
 
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory):
-    out = str(tmp_path_factory.mktemp("deploy") / "reach")
-    config = preset("ddpg_her", env="reach", schedule="small", epochs=5, buffer_size=100_000)
-    result = run(config, out, quiet=True)
-    return result, out
+def trained(reach_run):
+    return reach_run
 
 
 def test_policy_matches_the_jax_actor(trained):
@@ -34,7 +29,8 @@ def test_policy_matches_the_jax_actor(trained):
 
     trainer = make_train(result.config).trainer
     ckpt = Checkpointer(os.path.join(out, "checkpoints"))
-    state = ckpt.restore(ckpt.latest_epoch(), jax.vmap(trainer.init)(seed_keys(result.config)))
+    like = trainer.place(jax.vmap(trainer.init)(seed_keys(result.config)), seed_axis=True)
+    state = ckpt.restore(ckpt.latest_epoch(), like)
     state = jax.tree.map(lambda x: x[0], state)
     rng = np.random.default_rng(0)
     obs = (

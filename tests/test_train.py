@@ -6,11 +6,11 @@ use 5 epochs x 80 episodes (the 'small' schedule) and require >= 90% test succes
 from __future__ import annotations
 
 import functools
+import os
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from sicm_jax import make_train, preset, seed_keys
 
@@ -58,22 +58,33 @@ def test_vmapped_seeds_are_independent_and_match_separate_runs():
     assert alone["test_success"][-1] >= 0.9
 
 
-@pytest.mark.parametrize("method,workers", [("ddpg_her", 2), ("ddpg_her_sicm", 1)])
-def test_her_and_her_sicm_solve_reach(method, workers):
-    if workers > len(jax.devices()):
-        pytest.skip("needs 2 host devices")
-    train = make_train(_config(method, n_workers=workers))
+def test_her_solves_reach_on_two_device_workers(reach_run):
+    result, out = reach_run
+    success = [r["test_success_mean"] for r in result.history]
+    assert len(success) == EPOCHS and max(success[-2:]) >= 0.9, success
+    if result.config.n_workers > 1:  # parameters stayed identical on both devices
+        from sicm_jax.checkpoint import Checkpointer
+
+        trainer = make_train(result.config).trainer
+        ckpt = Checkpointer(os.path.join(out, "checkpoints"))
+        like = trainer.place(jax.vmap(trainer.init)(seed_keys(result.config)), seed_axis=True)
+        state = ckpt.restore(ckpt.latest_epoch(), like)
+        kernel = state.learner.actor["params"]["MLP_0"]["Dense_0"]["kernel"]
+        shards = [np.asarray(s.data) for s in kernel.addressable_shards]
+        assert len(shards) == result.config.n_workers and all(
+            np.array_equal(shards[0], s) for s in shards
+        )
+        buffers = [np.asarray(s.data) for s in state.buffer.data.obs.addressable_shards]
+        assert not np.array_equal(buffers[0], buffers[1])  # each worker its own episodes
+
+
+def test_her_sicm_solves_reach():
+    train = make_train(_config("ddpg_her_sicm"))
     tr = train.trainer
-    state = tr.place(jax.jit(tr.init)(seed_keys(tr.config)[0]))
+    state = jax.jit(tr.init)(seed_keys(tr.config)[0])
     epoch = jax.jit(tr.epoch)
     success = []
     for _ in range(EPOCHS):
         state, m = epoch(state)
         success.append(float(m["test_success"]))
     assert max(success[-2:]) >= 0.9, success
-    if workers > 1:  # parameters stayed identical on both devices
-        shards = [
-            s.data
-            for s in state.learner.actor["params"]["MLP_0"]["Dense_0"]["kernel"].addressable_shards
-        ]
-        assert len(shards) == workers and all(np.array_equal(shards[0], s) for s in shards)
