@@ -57,6 +57,9 @@ def build_table(
                 episodes_done=rows[-1]["episodes"],
                 final_success=rows[-1]["test_success_mean"],
                 episodes_to_threshold=ex.episodes_to_threshold(rows, thresholds[r["env"]]),
+                episodes_to_threshold_interpolated=ex.episodes_to_threshold(
+                    rows, thresholds[r["env"]], interpolate=True
+                ),
                 **ex.compute_seconds(rows),
             )
         data.setdefault(r["env"], {})[r["method"]] = entry
@@ -71,7 +74,9 @@ def build_table(
         cells = []
         for e in data:
             d = data[e].get(m, {})
-            ours = _fmt(d.get("episodes_to_threshold")) if "epochs_done" in d else "not run"
+            ours = "not run"
+            if "epochs_done" in d and d["episodes_to_threshold"] is not None:
+                ours = f"{d['episodes_to_threshold']:,} ({d['episodes_to_threshold_interpolated']:,.0f})"
             if "epochs_done" in d and d["episodes_to_threshold"] is None:
                 ours = f"not reached in {d['episodes_done']:,} (final {d['final_success']:.1%})"
             cells += [_fmt(ex.PAPER_TABLE1[e][m]), ours]
@@ -185,7 +190,8 @@ def main(argv: list[str] | None = None) -> int:
         f"# Table I reproduction\n\nCommand: `python benchmarks/table1.py {' '.join(argv if argv is not None else sys.argv[1:])}`  \n"
         f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores, no GPU; written {time.strftime('%Y-%m-%d %H:%M')}.  \n"
         "Episodes are training episodes (400 per epoch: the paper's 4 workers x 100), "
-        "taken at the first epoch whose mean test success over seeds reaches the threshold, so our numbers have a resolution of one epoch (400 episodes).\n\n"
+        "taken at the first epoch whose mean test success over seeds reaches the threshold (resolution: one epoch, 400 episodes); "
+        "in brackets, the crossing interpolated linearly between that epoch and the previous one.\n\n"
     )
     os.makedirs(args.root, exist_ok=True)
     with open(os.path.join(args.root, "table1.md"), "w") as f:

@@ -86,12 +86,23 @@ def read_log(out_dir: str) -> dict[str, Any] | None:
     return {"config": config, "rows": rows} if rows else None
 
 
-def episodes_to_threshold(rows: list[dict[str, Any]], threshold: float) -> int | None:
+def episodes_to_threshold(
+    rows: list[dict[str, Any]], threshold: float, interpolate: bool = False
+) -> float | None:
     """Training episodes at the first epoch whose test success, averaged over seeds,
-    reaches `threshold` (the paper's Table I measure); None if never reached."""
+    reaches `threshold` (the paper's Table I measure); None if never reached.
+
+    With `interpolate`, the crossing is placed linearly between that epoch and the one
+    before it (from 0 episodes / 0 success before the first), a finer estimate than the
+    one-epoch resolution."""
+    prev_eps, prev_s = 0.0, 0.0
     for r in rows:
-        if np.mean(r["test_success"]) >= threshold - 1e-9:
-            return int(r["episodes"])
+        s = float(np.mean(r["test_success"]))
+        if s >= threshold - 1e-9:
+            if not interpolate or s <= prev_s:
+                return int(r["episodes"])
+            return prev_eps + (threshold - prev_s) / (s - prev_s) * (r["episodes"] - prev_eps)
+        prev_eps, prev_s = float(r["episodes"]), s
     return None
 
 

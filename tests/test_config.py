@@ -46,3 +46,21 @@ def test_round_trip_through_dict():
     assert TrainConfig.from_dict(cfg.to_dict()) == cfg
     with pytest.raises(ValueError, match="unknown"):
         TrainConfig.from_dict({**cfg.to_dict(), "bogus": 1})
+
+
+def test_episodes_to_threshold_first_crossing_and_interpolation():
+    from sicm_jax.experiments import episodes_to_threshold
+
+    rows = [
+        {"episodes": 400 * (i + 1), "test_success": s}
+        for i, s in enumerate([[0.2, 0.4], [0.8, 1.0], [1.0, 1.0]])
+    ]
+    assert episodes_to_threshold(rows, 1.0) == 1200
+    assert episodes_to_threshold(rows, 0.9) == 800
+    assert (
+        episodes_to_threshold(rows, 0.9, interpolate=True) == 400 + (0.9 - 0.3) / (0.9 - 0.3) * 400
+    )
+    assert (
+        episodes_to_threshold(rows, 1.0, interpolate=True) == 800 + (1.0 - 0.9) / (1.0 - 0.9) * 400
+    )
+    assert episodes_to_threshold(rows[:2], 1.0) is None
