@@ -108,7 +108,7 @@ def build_table(
     lines += ratios
     timing = [
         "",
-        "| compute per epoch (s, all seeds, median) | "
+        "| compute per epoch (s, all seeds, fastest epoch) | "
         + " | ".join(ENV_NAMES[e] for e in data)
         + " |",
         "|---|" + "---:|" * len(data),
@@ -144,7 +144,9 @@ def build_table(
             "see the per-run budget below."
         )
     if not done:
-        status.append("**INCOMPLETE**: some runs have not finished their planned epochs yet.")
+        status.append(
+            "**INCOMPLETE**: some runs of the grid have not run, or not finished their planned epochs."
+        )
     budget_lines = [
         "",
         "| env | method | seeds | epochs done / planned | episodes | final test success |",

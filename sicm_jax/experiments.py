@@ -107,10 +107,12 @@ def episodes_to_threshold(
 
 
 def compute_seconds(rows: list[dict[str, Any]]) -> dict[str, float]:
-    """Wall time of the logged epochs; the first epoch of each process also compiles,
-    so `per_epoch_s` is the median, which excludes those."""
+    """Wall time of the logged epochs. Every epoch of a run does the same work, so the
+    fastest one (`per_epoch_s`) is the estimate least disturbed by what else slowed some
+    epochs down: the compilation in each process's first epoch, other jobs, a pause."""
     walls = [r["wall_time_s"] for r in rows]
     return {
         "total_s": float(np.sum(walls)),
-        "per_epoch_s": float(np.median(walls)) if walls else 0.0,
+        "per_epoch_s": float(np.min(walls)) if walls else 0.0,
+        "median_epoch_s": float(np.median(walls)) if walls else 0.0,
     }

@@ -64,3 +64,14 @@ def test_episodes_to_threshold_first_crossing_and_interpolation():
         episodes_to_threshold(rows, 1.0, interpolate=True) == 800 + (1.0 - 0.9) / (1.0 - 0.9) * 400
     )
     assert episodes_to_threshold(rows[:2], 1.0) is None
+
+
+def test_compute_seconds_ignores_slow_outlier_epochs():
+    from sicm_jax.experiments import compute_seconds
+
+    # a compiling first epoch and a paused one must not move the per-epoch estimate
+    rows = [{"wall_time_s": w} for w in [260.0, 2100.0, 200.0, 210.0, 205.0]]
+    out = compute_seconds(rows)
+    assert out["per_epoch_s"] == 200.0
+    assert out["total_s"] == sum(r["wall_time_s"] for r in rows)
+    assert 200.0 <= out["median_epoch_s"] <= 260.0
