@@ -24,7 +24,7 @@ import time
 
 import jax
 
-from sicm_jax import make_train, preset, seed_keys
+from sicm_jax import make_train, preset
 
 
 def time_cycles(
@@ -40,7 +40,7 @@ def time_cycles(
         buffer_size=200_000,
     )
     trainer = make_train(cfg).trainer
-    state = trainer.place(jax.jit(jax.vmap(trainer.init))(seed_keys(cfg)), seed_axis=True)
+    state = trainer.init_seeds()
     step = jax.jit(jax.vmap(lambda s: trainer.cycles(s, n_cycles)))
     state, m = step(state)  # compile + fill the buffer a little
     jax.block_until_ready(m)

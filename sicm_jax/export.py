@@ -101,9 +101,9 @@ def export_run(
     """Restore a checkpoint of `run_dir` and export one seed's policy."""
     import jax
 
-    from sicm_jax.checkpoint import Checkpointer
     from sicm_jax.config import TrainConfig
-    from sicm_jax.train import make_train, seed_keys
+    from sicm_jax.runner import load_state
+    from sicm_jax.train import make_train
 
     run_dir, epoch = _split_checkpoint_path(run_dir, epoch)
     cfg_path = os.path.join(run_dir, "config.json")
@@ -116,13 +116,7 @@ def export_run(
             f"seed index {seed_index} out of range: the run has {config.seeds} seed(s)"
         )
     trainer = make_train(config).trainer
-    ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"))
-    epoch = ckpt.latest_epoch() if epoch is None else epoch
-    if epoch is None:
-        raise FileNotFoundError(f"{run_dir} has no complete checkpoint yet")
-    like = trainer.place(jax.vmap(trainer.init)(seed_keys(config)), seed_axis=True)
-    state = ckpt.restore(epoch, like)
-    ckpt.close()
+    state, epoch = load_state(trainer, run_dir, epoch)
     one = jax.tree.map(lambda x: x[seed_index], state)
     out = out or os.path.join(run_dir, f"policy_seed{config.seed + seed_index}_epoch{epoch}")
     return write(out, trainer.policy_params(one), config, trainer.env)

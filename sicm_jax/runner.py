@@ -26,7 +26,7 @@ from tqdm.auto import tqdm
 from sicm_jax import export
 from sicm_jax.checkpoint import Checkpointer
 from sicm_jax.config import TrainConfig
-from sicm_jax.train import make_train, seed_keys
+from sicm_jax.train import Trainer, TrainState, make_train
 
 # Fault injection for the resume tests: exit abruptly after this many cycle chunks.
 CRASH_ENV = "SICM_CRASH_AFTER_CHUNKS"
@@ -99,6 +99,19 @@ def epoch_row(metrics: dict[str, np.ndarray], wall: float, seeds: int) -> dict[s
     return row
 
 
+def load_state(trainer: Trainer, out_dir: str, epoch: int | None = None) -> tuple[TrainState, int]:
+    """The seeds-stacked training state that the run in `out_dir` checkpointed at
+    `epoch` (default: its last complete checkpoint), and that epoch."""
+    ckpt = Checkpointer(os.path.join(out_dir, "checkpoints"))
+    try:
+        epoch = ckpt.latest_epoch() if epoch is None else epoch
+        if epoch is None:
+            raise FileNotFoundError(f"{out_dir} has no complete checkpoint yet")
+        return ckpt.restore(epoch, trainer.init_seeds()), epoch
+    finally:
+        ckpt.close()
+
+
 def run(
     config: TrainConfig,
     out_dir: str,
@@ -117,10 +130,9 @@ def run(
         json.dump(config.to_dict(), f, indent=2)
     metrics_path = os.path.join(out_dir, "metrics.jsonl")
     trainer = make_train(config).trainer
-    keys = seed_keys(config)
     ckpt = Checkpointer(os.path.join(out_dir, "checkpoints"))
 
-    state = trainer.place(jax.jit(jax.vmap(trainer.init))(keys), seed_axis=True)
+    state = trainer.init_seeds()
     start = ckpt.latest_epoch() or 0
     if start:
         state = ckpt.restore(start, state)

@@ -350,6 +350,11 @@ class Trainer:
         shard = lambda spec: jax.sharding.NamedSharding(mesh, P(*lead, *spec))  # noqa: E731
         return jax.tree.map(lambda x, spec: jax.device_put(x, shard(spec)), state, specs)
 
+    def init_seeds(self) -> TrainState:
+        """Initial states of all the config's seeds, stacked on a leading seed axis and
+        placed on the workers' devices: the layout runs are trained and checkpointed in."""
+        return self.place(jax.jit(jax.vmap(self.init))(seed_keys(self.config)), seed_axis=True)
+
     def train(self, key: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:
         """The whole run: metrics have a leading epoch axis."""
         return jax.lax.scan(

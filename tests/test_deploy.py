@@ -17,20 +17,13 @@ import pytest
 from sicm_jax.deploy import FORMAT_VERSION, Policy, PolicyFormatError
 
 
-@pytest.fixture(scope="module")
-def trained(reach_run):
-    return reach_run
-
-
-def test_policy_matches_the_jax_actor(trained):
-    result, out = trained
-    from sicm_jax.checkpoint import Checkpointer
-    from sicm_jax.train import make_train, seed_keys
+def test_policy_matches_the_jax_actor(reach_run):
+    result, out = reach_run
+    from sicm_jax.runner import load_state
+    from sicm_jax.train import make_train
 
     trainer = make_train(result.config).trainer
-    ckpt = Checkpointer(os.path.join(out, "checkpoints"))
-    like = trainer.place(jax.vmap(trainer.init)(seed_keys(result.config)), seed_axis=True)
-    state = ckpt.restore(ckpt.latest_epoch(), like)
+    state, _ = load_state(trainer, out)
     state = jax.tree.map(lambda x: x[0], state)
     rng = np.random.default_rng(0)
     obs = (
@@ -49,8 +42,8 @@ def test_policy_matches_the_jax_actor(trained):
     np.testing.assert_allclose(policy(obs[3], goal[3]), want[3], atol=1e-5)  # unbatched call
 
 
-def test_deploy_imports_with_numpy_alone(trained):
-    _, out = trained
+def test_deploy_imports_with_numpy_alone(reach_run):
+    _, out = reach_run
     code = (
         "import sys\n"
         "class Block:\n"
@@ -69,8 +62,8 @@ def test_deploy_imports_with_numpy_alone(trained):
     assert res.returncode == 0 and "OK" in res.stdout, res.stderr
 
 
-def test_mjx_trained_policy_solves_gymnasium_fetchreach(trained):
-    _, out = trained
+def test_mjx_trained_policy_solves_gymnasium_fetchreach(reach_run):
+    _, out = reach_run
     res = subprocess.run(
         [
             sys.executable,
@@ -89,15 +82,15 @@ def test_mjx_trained_policy_solves_gymnasium_fetchreach(trained):
     assert rate >= 0.9, res.stdout
 
 
-def test_robot_loop_example_with_frame_transforms(trained):
-    _, out = trained
+def test_robot_loop_example_with_frame_transforms(reach_run):
+    _, out = reach_run
     from sicm_jax.examples import robot_loop
 
     assert robot_loop.run(os.path.join(out, "policy_seed0"), episodes=10) >= 0.9
 
 
-def test_export_command_from_checkpoint(trained):
-    _, out = trained
+def test_export_command_from_checkpoint(reach_run):
+    _, out = reach_run
     res = subprocess.run(
         [sys.executable, "-m", "sicm_jax.export", out, "--out", os.path.join(out, "again")],
         capture_output=True,
@@ -117,8 +110,8 @@ def test_export_command_from_checkpoint(trained):
     )
 
 
-def test_files_are_plain_and_bad_files_fail_clearly(trained, tmp_path):
-    _, out = trained
+def test_files_are_plain_and_bad_files_fail_clearly(reach_run, tmp_path):
+    _, out = reach_run
     base = os.path.join(out, "policy_seed0")
     with np.load(base + ".npz", allow_pickle=False) as z:  # no pickled objects inside
         assert all(z[k].dtype == np.float32 for k in z.files)
@@ -152,8 +145,8 @@ def test_files_are_plain_and_bad_files_fail_clearly(trained, tmp_path):
     assert bad.returncode == 2 and "observation layout" in bad.stderr
 
 
-def test_plot_draws_learning_curves(trained, tmp_path):
-    _, out = trained
+def test_plot_draws_learning_curves(reach_run, tmp_path):
+    _, out = reach_run
     png = str(tmp_path / "curves.png")
     res = subprocess.run(
         [sys.executable, "-m", "sicm_jax.plot", out, "--out", png],

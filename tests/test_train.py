@@ -6,7 +6,6 @@ use 5 epochs x 80 episodes (the 'small' schedule) and require >= 90% test succes
 from __future__ import annotations
 
 import functools
-import os
 
 import jax
 import jax.numpy as jnp
@@ -63,12 +62,9 @@ def test_her_solves_reach_on_two_device_workers(reach_run):
     success = [r["test_success_mean"] for r in result.history]
     assert len(success) == EPOCHS and max(success[-2:]) >= 0.9, success
     if result.config.n_workers > 1:  # parameters stayed identical on both devices
-        from sicm_jax.checkpoint import Checkpointer
+        from sicm_jax.runner import load_state
 
-        trainer = make_train(result.config).trainer
-        ckpt = Checkpointer(os.path.join(out, "checkpoints"))
-        like = trainer.place(jax.vmap(trainer.init)(seed_keys(result.config)), seed_axis=True)
-        state = ckpt.restore(ckpt.latest_epoch(), like)
+        state, _ = load_state(make_train(result.config).trainer, out)
         kernel = state.learner.actor["params"]["MLP_0"]["Dense_0"]["kernel"]
         shards = [np.asarray(s.data) for s in kernel.addressable_shards]
         assert len(shards) == result.config.n_workers and all(
