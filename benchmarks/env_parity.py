@@ -1,9 +1,12 @@
 """How closely our MJX Fetch envs follow Gymnasium-Robotics' FetchX-v4, in numbers:
 grip-site error one step ahead from FetchX-v4's own states, open-loop drift over
-50-step replays, and scripted-controller success rates in both. The tests assert
+50-step replays, scripted-controller success rates in both, and (Push, PickAndPlace)
+the block: position and velocity error one step and 5 steps ahead from FetchX-v4's
+states in contact-heavy episodes (scripted controller + N(0, 0.2) action noise), and
+the block's height track over grasp-and-lifts (`envs/parity.py`). The tests assert
 bounds on the same quantities; this script reports the values (README, envs/README).
 
-    python benchmarks/env_parity.py [--episodes 100]
+    python benchmarks/env_parity.py [--episodes 100] [--contact-episodes 40]
 """
 
 from __future__ import annotations
@@ -13,19 +16,17 @@ import envs  # noqa: F401  (XLA flags and log level: before JAX loads)
 # isort: split
 
 import argparse
-import json
-import os
 import sys
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import report
 
-from envs import reference, scripted
+from envs import parity, reference, scripted
 
 
-def measure(task: str, n_replay: int, n_scripted: int) -> dict:
+def measure(task: str, n_replay: int, n_scripted: int, n_contact: int) -> dict:
     env, stock = envs.make(task), reference.make_stock(task)
     episodes = [
         reference.rollout(stock, 500 + i, pol)
@@ -75,8 +76,23 @@ def measure(task: str, n_replay: int, n_scripted: int) -> dict:
         return success[-1]
 
     ours = jax.jit(jax.vmap(scripted_episode))(jax.random.split(jax.random.PRNGKey(11), n_scripted))
+    block = {}
+    if env.config.has_object:
+        contact = parity.noisy_scripted_episodes(task, parity.jax_controller(controller), n_contact)
+        block = parity.summary_mm(parity.block_errors(env, contact))
+        block["episodes"] = n_contact
+        if task == "pick_and_place":
+            lifts = parity.lift_height_errors(env, contact)
+            block["lifts"] = len(lifts["max_err"])
+            block["lift_height_max_err_mm"] = float(1e3 * lifts["max_err"].max())
+            block["lift_rise_median_mm"] = float(1e3 * np.median(lifts["rise"]))
     return {
         "task": task,
+        "sim": {
+            "sim_dt": env.config.sim_dt,
+            "substeps": env.config.n_substeps,
+            "solver_iterations": env.config.solver_iterations,
+        },
         "one_step_mm": {
             "mean": 1e3 * e1.mean(),
             "p99": 1e3 * np.quantile(e1, 0.99),
@@ -92,6 +108,7 @@ def measure(task: str, n_replay: int, n_scripted: int) -> dict:
             "mjx": float(np.mean(ours)),
             "episodes": n_scripted,
         },
+        "block": block,
     }
 
 
@@ -102,9 +119,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--tasks", nargs="+", default=list(envs.NAMES))
     p.add_argument("--replays", type=int, default=16)
     p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--contact-episodes", type=int, default=40)
     p.add_argument("--out", default="benchmarks/results/env_parity.json")
     args = p.parse_args(argv)
-    rows = [measure(t, args.replays, args.episodes) for t in args.tasks]
+    rows = [measure(t, args.replays, args.episodes, args.contact_episodes) for t in args.tasks]
     lines = [
         "| task | one step: mean / p99 / max (mm) | open loop 50 steps: median episode mean / worst episode mean / max (mm) | scripted success: FetchX-v4 / ours |",
         "|---|---:|---:|---:|",
@@ -116,16 +134,22 @@ def main(argv: list[str] | None = None) -> int:
             f"{ol['median_episode_mean']:.1f} / {ol['worst_episode_mean']:.1f} / {ol['max']:.1f} | "
             f"{s['gymnasium']:.2f} / {s['mjx']:.2f} ({s['episodes']} episodes each) |"
         )
-    print("\n".join(lines))
-    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-    meta = {
-        "command": "python benchmarks/env_parity.py "
-        + " ".join(argv if argv is not None else sys.argv[1:]),
-        "time": time.strftime("%Y-%m-%d %H:%M:%S"),
-    }
-    with open(args.out, "w") as f:
-        json.dump({"meta": meta, "rows": rows, "table": lines}, f, indent=2, default=float)
-    print(f"wrote {args.out}")
+    lines += [
+        "",
+        "| task | block moving steps (episodes) | one step: mean / p99 / max (mm) | one step velocity: mean / p99 (mm/s) | 5 steps open loop: mean / p99 (mm) | lifts: n, max height error (mm) |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        b = r["block"]
+        if not b:
+            continue
+        lift = f"{b['lifts']}, {b['lift_height_max_err_mm']:.1f}" if "lifts" in b else "-"
+        lines.append(
+            f"| {r['task']} | {b['moving_steps']} ({b['episodes']}) | {b['one_step_mean']:.2f} / "
+            f"{b['one_step_p99']:.1f} / {b['one_step_max']:.1f} | {b['one_step_vel_mean_mm_s']:.0f} / "
+            f"{b['one_step_vel_p99_mm_s']:.0f} | {b['open_loop_mean']:.1f} / {b['open_loop_p99']:.1f} | {lift} |"
+        )
+    report.save("env_parity.py", argv, args.out, rows, lines)
     return 0
 
 

@@ -16,13 +16,11 @@ import envs  # noqa: F401  (XLA flags and log level: before JAX loads)
 # isort: split
 
 import argparse
-import json
-import os
-import platform
 import sys
 import time
 
 import jax
+import report
 
 from sicm_jax import make_train, preset
 
@@ -100,18 +98,8 @@ def main(argv: list[str] | None = None) -> int:
             f"| {r['env']} | {r['method']} | {r['seeds']} | {r['cycle_s']:.2f} | {r['env_steps_per_s']:,.0f} | {r['updates_per_s']:.1f} | "
             f"{r['env_share']:.0%} | {r['update_share']:.0%} | {r['epoch_s_paper']:.0f} s |"
         )
-    print("\n" + "\n".join(lines))
-    meta = {
-        "command": "python benchmarks/train_throughput.py "
-        + " ".join(argv if argv is not None else sys.argv[1:]),
-        "machine": f"{platform.machine()}, {os.cpu_count()} cores",
-        "jax": jax.__version__,
-        "time": time.strftime("%Y-%m-%d %H:%M:%S"),
-    }
-    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump({"meta": meta, "rows": rows, "table": lines}, f, indent=2)
-    print(f"wrote {args.out}")
+    print()
+    report.save("train_throughput.py", argv, args.out, rows, lines, jax=jax.__version__)
     return 0
 
 

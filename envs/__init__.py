@@ -33,6 +33,8 @@ _LAZY = {
     "FetchEnv": "envs.base",
     "State": "envs.base",
     "AutoReset": "envs.wrappers",
+    "EpisodeLimit": "envs.wrappers",
+    "BraxFetchEnv": "envs.brax_adapter",
 }
 
 
@@ -48,6 +50,8 @@ __all__ = [
     "GOAL_SIZE",
     "OBSERVATION_LAYOUT",
     "AutoReset",
+    "BraxFetchEnv",
+    "EpisodeLimit",
     "FetchConfig",
     "FetchEnv",
     "GYM_IDS",

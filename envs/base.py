@@ -36,6 +36,22 @@ class State:
     metrics: dict[str, jax.Array]
     info: dict[str, Any]
 
+    @property
+    def pipeline_state(self) -> mjx.Data:
+        """brax's name for `data` (`brax.envs.State.pipeline_state`)."""
+        return self.data
+
+
+def _replace(self: State, **updates: Any) -> State:
+    """`dataclasses.replace`, also accepting brax's `pipeline_state=` for `data`, so that
+    brax's own training wrappers (which replace `pipeline_state`) run on these states."""
+    if "pipeline_state" in updates:
+        updates["data"] = updates.pop("pipeline_state")
+    return dataclasses.replace(self, **updates)
+
+
+State.replace = _replace  # flax.struct sets `replace` itself; this extends it
+
 
 @dataclasses.dataclass(frozen=True)
 class FetchConfig:
@@ -53,6 +69,10 @@ class FetchConfig:
     init_grip_pos: Vec3
     goal_center: Vec3  # Gymnasium's `initial_gripper_xpos`
     init_finger_qpos: tuple[float, float] = (0.0, 0.0)
+    # Velocities at reset (m/s): FetchX-v4 saves qvel after settling the arm in
+    # `_env_setup` and restores it on every reset.
+    init_grip_vel: Vec3 = (0.0, 0.0, 0.0)
+    init_finger_vel: tuple[float, float] = (0.0, 0.0)
     height_offset: float = 0.4248922232488584  # object centre z at reset
     target_offset: float = 0.0
     obj_range: float = 0.15
@@ -64,9 +84,9 @@ class FetchConfig:
     action_scale: float = 0.05
     episode_length: int = 50
     ctrl_dt: float = 0.04
-    sim_dt: float = 0.01
+    sim_dt: float = 0.005
     solver_iterations: int = 8
-    ls_iterations: int = 8
+    ls_iterations: int = 4
     # Mocap targets (in grip-site coordinates) are kept inside the box the real arm can
     # reach; see envs/README.md.
     workspace_low: Vec3 = (0.65, -0.25, 0.38)
@@ -150,6 +170,17 @@ class FetchEnv:
         self._goal_center = jnp.asarray(config.goal_center, fdt)
         self._ws_low = jnp.asarray(config.workspace_low, fdt)
         self._ws_high = jnp.asarray(config.workspace_high, fdt)
+        if config.has_object:
+            # The block rests on "table0_top", a plane at the table's top face (MJX's
+            # box-box contacts made a pushed block drift; envs/README.md). A plane has no
+            # edges, so it only holds the block while the block's centre is above the
+            # table top and not already far below it: a block pushed off the table falls.
+            table = mj_model.geom("table0").id
+            centre, half = d.geom_xpos[table], mj_model.geom_size[table]
+            self._table_top = mj_model.geom("table0_top").id
+            self._table_lo = jnp.asarray(centre[:2] - half[:2], fdt)
+            self._table_hi = jnp.asarray(centre[:2] + half[:2], fdt)
+            self._table_z = float(centre[2] + half[2])
 
     def with_model(self, mjx_model: mjx.Model) -> FetchEnv:
         """The same task on other physics parameters (e.g. traced ones, for fitting or
@@ -158,10 +189,25 @@ class FetchEnv:
         clone.mjx_model = mjx_model
         return clone
 
+    @property
+    def unwrapped(self) -> FetchEnv:
+        return self
+
     # ------------------------------------------------------------------ sizes
     @property
-    def observation_size(self) -> int:
+    def observation_dim(self) -> int:
+        """Length of `obs["observation"]` (25; Reach 10)."""
         return 25 if self.config.has_object else 10
+
+    @property
+    def observation_size(self) -> dict[str, tuple[int, ...]]:
+        """Shapes of the observation dict, in the form brax and mujoco_playground give
+        for dict observations (`jax.tree.map(lambda x: x.shape, obs)`)."""
+        return {
+            "observation": (self.observation_dim,),
+            "achieved_goal": (self.goal_size,),
+            "desired_goal": (self.goal_size,),
+        }
 
     @property
     def goal_size(self) -> int:
@@ -173,6 +219,8 @@ class FetchEnv:
 
     @property
     def episode_length(self) -> int:
+        """The episode length FetchX-v4 uses (50). The task itself has no time limit
+        and no terminal states; `envs.EpisodeLimit` applies this one."""
         return self.config.episode_length
 
     # ------------------------------------------------------------ reward/success
@@ -243,18 +291,15 @@ class FetchEnv:
             xy = jnp.asarray(object_xy, self._body0.dtype)
             obj = jnp.concatenate([xy, jnp.array([cfg.height_offset, 1.0, 0.0, 0.0, 0.0])])
             qpos = qpos.at[self._obj_q : self._obj_q + 7].set(obj)
-        data = self._data0.replace(
-            qpos=qpos,
-            qvel=jnp.zeros_like(self._data0.qvel),
-            mocap_pos=body[None],
-        )
+        qvel = jnp.zeros_like(self._data0.qvel)
+        qvel = qvel.at[self._slide_v : self._slide_v + 3].set(jnp.asarray(cfg.init_grip_vel))
+        qvel = qvel.at[jnp.array(self._finger_v)].set(jnp.asarray(cfg.init_finger_vel))
+        data = self._data0.replace(qpos=qpos, qvel=qvel, mocap_pos=body[None])
         goal = jnp.asarray(goal, jnp.result_type(float))
         obs = self._observe(data, goal)
         zero = jnp.zeros((), jnp.float32)
         info = {
             "is_success": self.is_success(obs["achieved_goal"], goal),
-            "steps": jnp.zeros((), jnp.int32),
-            "truncation": zero,
             "nan_reset": zero,
             "rng": key,
         }
@@ -312,44 +357,68 @@ class FetchEnv:
         data = data.replace(mocap_pos=(site_target - self._site_offset)[None])
         if not cfg.block_gripper:
             data = data.replace(ctrl=data.qpos[jnp.array(self._actuator_q)] + a[3])
-        data = jax.lax.fori_loop(0, cfg.n_substeps, lambda _, d: mjx.step(self.mjx_model, d), data)
+        model = self._with_table_support(self.mjx_model, data) if cfg.has_object else self.mjx_model
+        data = jax.lax.fori_loop(0, cfg.n_substeps, lambda _, d: mjx.step(model, d), data)
         if cfg.block_gripper:
             data = data.replace(qpos=data.qpos.at[jnp.array(self._finger_q)].set(0.0))
         return data
+
+    def _with_table_support(self, model: mjx.Model, data: mjx.Data) -> mjx.Model:
+        """The model with the table-top plane moved 10 m down when the block is not over
+        the table (decided once per control step, from the block's centre), so that a
+        block pushed past an edge falls to the floor as in FetchX-v4."""
+        obj = data.qpos[self._obj_q : self._obj_q + 3]
+        over = jnp.all((obj[:2] >= self._table_lo) & (obj[:2] <= self._table_hi))
+        supported = over & (obj[2] > self._table_z - 0.1)
+        drop = jnp.where(supported, 0.0, -10.0).astype(model.geom_pos.dtype)
+        return model.replace(geom_pos=model.geom_pos.at[self._table_top, 2].add(drop))
 
     def step(self, state: State, action: jax.Array) -> State:
         data = self._physics(state.data, action)
         finite = jnp.isfinite(data.qpos).all() & jnp.isfinite(data.qvel).all()
         goal = state.obs["desired_goal"]
         obs = self._observe(data, goal)
-        steps = state.info["steps"] + 1
-        done = (steps >= self.config.episode_length).astype(jnp.float32)
         info = {
             **state.info,
             "is_success": self.is_success(obs["achieved_goal"], goal),
-            "steps": steps,
-            "truncation": done,
             "nan_reset": jnp.zeros((), jnp.float32),
         }
+        # No terminal states and no time limit here (see `envs.EpisodeLimit`): done is 0.
         stepped = state.replace(
             data=data,
             obs=obs,
             reward=self.compute_reward(obs["achieved_goal"], goal),
-            done=done,
+            done=jnp.zeros((), jnp.float32),
             info=info,
         )
         return self._replace_if_not_finite(stepped, finite)
 
     def _replace_if_not_finite(self, stepped: State, finite: jax.Array) -> State:
-        """A non-finite simulation is never returned: count it and start a new episode."""
+        """A non-finite simulation is never returned: count it and start a new episode
+        (done=1). Only what the task owns is replaced (data, obs, reward, done, its
+        metrics and info keys); keys that wrappers added are kept from `stepped`."""
         rng, sub = jax.random.split(stepped.info["rng"])
         fresh = self.reset(sub)
         fresh = fresh.replace(
             done=jnp.ones((), jnp.float32),
             info={**fresh.info, "nan_reset": jnp.ones((), jnp.float32), "rng": rng},
-            metrics={"nan_resets": stepped.metrics["nan_resets"] + 1},
+            metrics={**fresh.metrics, "nan_resets": stepped.metrics["nan_resets"] + 1},
         )
-        return jax.tree.map(lambda f, s: jnp.where(finite, s, f), fresh, stepped)
+
+        def pick(f, s):
+            return jax.tree.map(lambda a, b: jnp.where(finite, b, a), f, s)
+
+        def merge(f: dict, s: dict) -> dict:  # the task's keys picked, others kept
+            return {**s, **pick(f, {k: s[k] for k in f})}
+
+        return stepped.replace(
+            data=pick(fresh.data, stepped.data),
+            obs=pick(fresh.obs, stepped.obs),
+            reward=pick(fresh.reward, stepped.reward),
+            done=pick(fresh.done, stepped.done),
+            metrics=merge(fresh.metrics, stepped.metrics),
+            info=merge(fresh.info, stepped.info),
+        )
 
     # ------------------------------------------------------------ observation
     def _observe(self, data: mjx.Data, goal: jax.Array) -> dict[str, jax.Array]:

@@ -1,4 +1,4 @@
-"""The `envs` API: names, errors, sizes, purity, reward, auto-reset, NaN handling."""
+"""The `envs` API: names, errors, sizes, purity, reward, time limit, auto-reset, NaN handling."""
 
 from __future__ import annotations
 
@@ -43,7 +43,11 @@ def test_bad_config_values_are_rejected(override):
 def test_sizes_match_gymnasium(task):
     env, stock = env_for(task), stock_for(task)
     space = stock.observation_space
-    assert env.observation_size == space["observation"].shape[0]
+    assert env.observation_dim == space["observation"].shape[0]
+    # brax/mujoco_playground's form for dict observations: the dict of shapes.
+    assert env.observation_size == {k: space[k].shape for k in space}
+    shapes = jax.tree.map(lambda x: x.shape, jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs)
+    assert shapes == env.observation_size
     assert env.goal_size == space["desired_goal"].shape[0]
     assert env.action_size == stock.action_space.shape[0]
     assert env.episode_length == stock.spec.max_episode_steps == 50
@@ -82,19 +86,26 @@ def test_reset_and_step_are_deterministic_and_pure():
     n1, n2 = p["step"](one, a), p["step"](one, a)
     for x, y in zip(jax.tree.leaves(n1), jax.tree.leaves(n2)):
         np.testing.assert_array_equal(x, y)
-    assert int(n1.info["steps"]) == 1 and int(one.info["steps"]) == 0  # input untouched
+    # The input is untouched: time advanced one control step in the output only.
+    assert float(one.data.time) == 0.0
+    assert float(n1.data.time) == pytest.approx(env_for("push").config.ctrl_dt)
 
 
-def test_episode_length_sets_done_and_autoreset_restarts():
-    env = envs.AutoReset(env_for("reach"))
+def test_episode_limit_truncates_and_autoreset_restarts():
+    env = envs.AutoReset(envs.EpisodeLimit(env_for("reach")))
+    assert env.episode_length == 50
     step = jax.jit(env.step)
     s = jax.jit(env.reset)(jax.random.PRNGKey(0))
     first_goal = np.asarray(s.obs["desired_goal"])
-    dones = []
+    dones, truncations, steps = [], [], []
     for _ in range(51):
         s = step(s, jnp.zeros(4))
         dones.append(float(s.done))
+        truncations.append(float(s.info["truncation"]))
+        steps.append(int(s.info["steps"]))
     assert dones[49] == 1.0 and sum(dones) == 1.0  # done exactly at step 50
+    assert truncations == dones  # a time-out, not a terminal state
+    assert steps[:49] == list(range(1, 50)) and steps[49] == 0  # one per step; restarted
     # After the reset the goal was resampled, the step counter restarted, and the
     # finished episode's last observation is kept for bootstrapping.
     assert int(s.info["steps"]) == 1
@@ -113,7 +124,6 @@ def test_non_finite_state_is_counted_and_reset():
     assert all(np.isfinite(x).all() for x in leaves)
     assert int(out.metrics["nan_resets"]) == 1
     assert float(out.done) == 1.0 and float(out.info["nan_reset"]) == 1.0
-    assert int(out.info["steps"]) == 0
     healthy = p["step"](s, jnp.zeros(4))
     assert int(healthy.metrics["nan_resets"]) == 0 and float(healthy.info["nan_reset"]) == 0.0
 
@@ -130,6 +140,6 @@ def test_reset_to_uses_given_goal_and_object():
 
 def test_observation_layout_adds_up(task):
     env = env_for(task)
-    assert sum(n for _, n in envs.OBSERVATION_LAYOUT[task]) == env.observation_size
+    assert sum(n for _, n in envs.OBSERVATION_LAYOUT[task]) == env.observation_dim
     assert envs.GOAL_SIZE == env.goal_size and envs.ACTION_SIZE == env.action_size
     assert envs.ACTION_SCALE == env.config.action_scale

@@ -12,7 +12,7 @@ import pytest
 from conftest import N_REPLAY, N_SCRIPTED, env_for, keys, programs, states_from_stock, stock_for
 from scipy import stats
 
-from envs import reference, scripted
+from envs import parity, reference, scripted
 
 # Gripper-trajectory tolerances in metres. Our gripper has no arm behind it, so the
 # arm's configuration-dependent drag and cross-axis coupling are only approximated
@@ -66,6 +66,22 @@ def test_initial_gripper_within_1mm(task):
     np.testing.assert_allclose(
         ours[:, finger], np.broadcast_to(theirs["observation"][finger], (8, 2)), atol=1e-3
     )
+
+
+def test_first_observation_matches_gymnasium(task):
+    """The whole first observation, velocities included: FetchX-v4 restores on every
+    reset the qvel it saved after settling the arm (Push's gripper still moves ~7.5 cm/s),
+    and our reset, given the same goal and object position, reproduces it."""
+    stock = stock_for(task)
+    first = [stock.reset(seed=20_000 + i)[0] for i in range(N_REPLAY)]
+    ours = states_from_stock(task, [{k: v[None] for k, v in o.items()} for o in first])
+    ours = np.asarray(ours.obs["observation"], np.float64)
+    theirs = np.stack([o["observation"] for o in first])
+    velocities = slice(5, 10) if task == "reach" else slice(14, 25)
+    # Per-step velocities to 0.1 um (float32 rounding is ~1e-8 here); the pose to 1 mm.
+    np.testing.assert_allclose(ours[:, velocities], theirs[:, velocities], rtol=0, atol=1e-7)
+    np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-3)
+    assert np.abs(theirs[:, velocities]).max() > 1e-5  # the stock's velocities are not 0
 
 
 def _stock_resets(task: str, n: int) -> dict[str, np.ndarray]:
@@ -213,3 +229,82 @@ def _quiet():
 
     warnings.filterwarnings("ignore", category=DeprecationWarning)
     yield
+
+
+# The block, in contact-heavy FetchX-v4 episodes (scripted controllers + N(0, 0.2) action
+# noise; envs/parity.py). One step ahead, on steps where FetchX-v4's block moved
+# (~12-16 mm a step), the block lands within these of FetchX-v4's block:
+BLOCK_ONE_STEP_MEAN, BLOCK_ONE_STEP_P99 = 0.0015, 0.008
+BLOCK_ONE_STEP_VEL_MEAN = 0.1  # m/s (the block moves at ~0.3-0.4 m/s on those steps)
+BLOCK_OPEN_LOOP_5_MEAN = 0.008  # 5 steps open loop
+LIFT_HEIGHT_MAX_ERR = 0.005  # over every grasp-and-lift, 15 steps open loop
+N_CONTACT = 20
+
+
+@pytest.fixture(scope="module")
+def contact_episodes():
+    cache = {}
+
+    def get(task):
+        if task not in cache:
+            controller = parity.jax_controller(scripted.CONTROLLERS[task])
+            cache[task] = parity.noisy_scripted_episodes(task, controller, N_CONTACT)
+        return cache[task]
+
+    return get
+
+
+@pytest.mark.parametrize("task", ["push", "pick_and_place"])
+def test_block_motion_one_and_five_steps_ahead_matches_gymnasium(task, contact_episodes):
+    err = parity.block_errors(env_for(task), contact_episodes(task), horizon=5)
+    moved = err["moved_1"]
+    assert moved.sum() >= 200  # contact-heavy: the fingers really move the block
+    assert err["block_step"][moved].mean() > 0.008
+    p = err["pos_1"][moved]
+    assert p.mean() <= BLOCK_ONE_STEP_MEAN and np.quantile(p, 0.99) <= BLOCK_ONE_STEP_P99, (
+        p.mean(),
+        np.quantile(p, 0.99),
+    )
+    assert err["vel_1"][moved].mean() <= BLOCK_ONE_STEP_VEL_MEAN, err["vel_1"][moved].mean()
+    assert err["pos_h"][err["moved_h"]].mean() <= BLOCK_OPEN_LOOP_5_MEAN
+
+
+def test_grasped_block_height_tracks_gymnasium_over_lifts(contact_episodes):
+    lifts = parity.lift_height_errors(env_for("pick_and_place"), contact_episodes("pick_and_place"))
+    assert len(lifts["max_err"]) >= 5
+    assert lifts["rise"].min() >= 0.01  # real lifts, not a bump
+    assert lifts["max_err"].max() <= LIFT_HEIGHT_MAX_ERR, np.round(1e3 * lifts["max_err"], 1)
+
+
+def test_block_pushed_past_the_table_edge_falls_as_in_gymnasium():
+    """The table top our block rests on is a plane (envs/README.md), which has no edge;
+    a block whose centre is beyond the table's edge must still fall to the floor, as in
+    FetchX-v4, and one just inside the edge must stay."""
+    import jax
+    import mujoco
+
+    env, p = env_for("push"), programs("push")
+    edge_x = 1.3 + 0.25
+    xy = np.array([[edge_x + 0.02, 0.75], [edge_x - 0.02, 0.75]], np.float32)
+    n = N_REPLAY
+    start = p["reset_to"](
+        keys(n),
+        jax.numpy.broadcast_to(jax.numpy.asarray(env.config.goal_center), (n, 3)),
+        jax.numpy.asarray(np.resize(xy, (n, 2))),
+    )
+    obs, *_ = p["replay"](start, np.zeros((n, 50, 4), np.float32))
+    ours = np.asarray(obs["achieved_goal"])[:2, 20, 2]
+
+    stock = stock_for("push")
+    theirs = []
+    for x, y in xy:
+        stock.reset(seed=0)
+        m, d = stock.unwrapped.model, stock.unwrapped.data
+        adr = m.jnt_qposadr[m.joint("object0:joint").id]
+        d.qpos[adr : adr + 2] = (x, y)
+        mujoco.mj_forward(m, d)
+        for _ in range(20):
+            o = stock.step(np.zeros(4))[0]
+        theirs.append(o["achieved_goal"][2])
+    assert theirs[0] < 0.2 and ours[0] < 0.2, (theirs, ours)  # fell to the floor
+    np.testing.assert_allclose([theirs[1], ours[1]], env.config.height_offset, atol=2e-3)

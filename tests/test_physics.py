@@ -40,8 +40,12 @@ def test_fingers_do_not_pass_through_the_table():
         assert grip_z[:, -1].max() < TABLE_TOP + FINGER_REACH + 3e-3  # it did reach the table
 
 
+# Closed fingers pressed down on the block with the weld's full force, then lifted.
+PRESS = np.array([[0, 0, -1, -1.0]] * 30 + [[0, 0, 1, -1.0]] * 20, np.float32)
+
+
 def _stock_press_on_block() -> np.ndarray:
-    """FetchX-v4 with the block right under the gripper, pressed on by closed fingers."""
+    """FetchX-v4 with the block right under the gripper, pressed on, then released."""
     import mujoco
 
     env = stock_for("pick_and_place")
@@ -50,25 +54,27 @@ def _stock_press_on_block() -> np.ndarray:
     adr = m.jnt_qposadr[m.joint("object0:joint").id]
     d.qpos[adr : adr + 2] = obs["observation"][:2]
     mujoco.mj_forward(m, d)
-    return np.array(
-        [env.step(np.array([0, 0, -1, -1.0]))[0]["achieved_goal"][2] for _ in range(50)]
-    )
+    return np.array([env.step(a)[0]["achieved_goal"][2] for a in PRESS])
 
 
 def test_block_pressed_from_above_does_not_tunnel():
     """The weld drives the fingers down with the whole arm's force. In FetchX-v4 that
-    squeezes the block ~4.5 cm into the table before it pops back out; ours must sink
-    no deeper and must also end back on the surface, never fall through."""
+    squeezes the block ~4.7 cm into the table until it pops out sideways (after ~10
+    steps); ours holds it squeezed while pressed, up to 1 cm deeper (envs/README.md,
+    "table top"). Both must never let it through the table and must put it back on the
+    surface once the fingers lift."""
     env, p = env_for("pick_and_place"), programs("pick_and_place")
     grip0 = np.array(env.config.init_grip_pos)
     goals = jnp.broadcast_to(jnp.asarray(grip0), (N_REPLAY, 3))
     under_gripper = jnp.broadcast_to(jnp.asarray(grip0[:2]), (N_REPLAY, 2))
     start = p["reset_to"](keys(N_REPLAY), goals, under_gripper)
-    obs, *_ = p["replay"](start, _constant_actions([0, 0, -1, -1]))  # closed fingers, down
+    obs, *_ = p["replay"](start, jnp.broadcast_to(jnp.asarray(PRESS), (N_REPLAY, 50, 4)))
     block_z = np.asarray(obs["achieved_goal"])[:, :, 2]
     stock_z = _stock_press_on_block()
-    assert block_z.min() > stock_z.min() - 2e-3, (block_z.min(), stock_z.min())
     h = env.config.height_offset
+    assert stock_z.min() < h - 0.03 and block_z.min() < h - 0.03  # really squeezed
+    assert block_z.min() > stock_z.min() - 0.01, (block_z.min(), stock_z.min())
+    assert block_z.min() > TABLE_TOP - 0.05  # the centre never gets near the underside
     np.testing.assert_allclose(block_z[:, -1], h, atol=2e-3)
     np.testing.assert_allclose(stock_z[-1], h, atol=2e-3)
 

@@ -1,6 +1,6 @@
 <mujoco model="fetch_push_mjx">
   <compiler angle="radian" coordinate="local"/>
-  <option timestep="0.01" iterations="4" ls_iterations="8" solver="Newton" cone="pyramidal" jacobian="dense" integrator="Euler">
+  <option timestep="0.005" iterations="8" ls_iterations="4" solver="Newton" cone="pyramidal" jacobian="dense" integrator="Euler">
     <flag warmstart="enable"/>
   </option>
   <worldbody>
@@ -10,6 +10,8 @@
     </body>
     <include file="gripper.xml"/>
     <body pos="1.3 0.75 0.2" name="table0">
+      <!-- The block's support: a plane at the top face (envs/README.md, "table top"). -->
+      <geom name="table0_top" pos="0 0 0.2" size="0.25 0.35 0.01" type="plane" contype="0" conaffinity="0" rgba="0 0 0 0"/>
       <geom name="table0" size="0.25 0.35 0.2" type="box" mass="2000" contype="0" conaffinity="0" rgba="0.93 0.93 0.93 1"/>
     </body>
     <body name="object0" pos="1.25 0.53 0.4248922">
@@ -28,7 +30,7 @@
   <contact>
     <pair geom1="robot0:r_gripper_finger_link" geom2="table0" condim="4" friction="1 1 0.05 0.01 0.01" margin="0.001" solref="0.015 1" solimp="0.945 0.97 0.0055 0.5 2"/>
     <pair geom1="robot0:l_gripper_finger_link" geom2="table0" condim="4" friction="1 1 0.05 0.01 0.01" margin="0.001" solref="0.015 1" solimp="0.945 0.97 0.0055 0.5 2"/>
-    <pair geom1="object0" geom2="table0" condim="3" friction="1 1 0.005 0.0001 0.0001" solref="0.02 1" solimp="0.9 0.95 0.001 0.5 2"/>
+    <pair geom1="object0" geom2="table0_top" condim="3" friction="1 1 0.005 0.0001 0.0001" solref="0.02 1" solimp="0.9 0.95 0.001 0.5 2"/>
     <pair geom1="object0" geom2="floor0" condim="3" friction="1 1 0.005 0.0001 0.0001" solref="0.02 1" solimp="0.9 0.95 0.001 0.5 2"/>
     <pair geom1="robot0:r_gripper_finger_link" geom2="object0" condim="4" friction="1 1 0.05 0.01 0.01" margin="0.001" solref="0.015 1" solimp="0.945 0.97 0.0055 0.5 2"/>
     <pair geom1="robot0:l_gripper_finger_link" geom2="object0" condim="4" friction="1 1 0.05 0.01 0.01" margin="0.001" solref="0.015 1" solimp="0.945 0.97 0.0055 0.5 2"/>

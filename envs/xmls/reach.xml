@@ -1,6 +1,6 @@
 <mujoco model="fetch_reach_mjx">
   <compiler angle="radian" coordinate="local"/>
-  <option timestep="0.01" iterations="4" ls_iterations="8" solver="Newton" cone="pyramidal" jacobian="dense" integrator="Euler">
+  <option timestep="0.005" iterations="8" ls_iterations="4" solver="Newton" cone="pyramidal" jacobian="dense" integrator="Euler">
     <flag warmstart="enable"/>
   </option>
   <worldbody>

@@ -1,0 +1,118 @@
+"""Sim-to-sim transfer: exported policies in our MJX env and in Gymnasium-Robotics'
+FetchX-v4 (native MuJoCo), on the same initial conditions.
+
+For each episode i, FetchX-v4 is reset with seed `seed + i`; our env is reset to that
+episode's goal and object position (`reset_to`), so the two success rates are paired.
+The policy runs through `sicm_jax.deploy.Policy` (numpy) in both. Prints a table and
+writes JSON.
+
+    python benchmarks/transfer.py results/runs/push/ddpg_her_sicm/policy_seed0 [...] \
+        [--episodes 100] [--out benchmarks/results/transfer.json]
+"""
+
+from __future__ import annotations
+
+import envs  # noqa: F401  (XLA flags and log level: before JAX loads)
+
+# isort: split
+
+import argparse
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import report
+
+from envs.reference import make_gym
+from sicm_jax.deploy import Policy, PolicyFormatError
+
+
+def initial_conditions(env_id: str, episodes: int, seed: int) -> list[dict]:
+    stock = make_gym(env_id)
+    out = [stock.reset(seed=seed + i)[0] for i in range(episodes)]
+    stock.close()
+    return out
+
+
+def gymnasium_success(policy: Policy, env_id: str, episodes: int, seed: int) -> np.ndarray:
+    stock = make_gym(env_id)
+    success = []
+    for i in range(episodes):
+        obs, _ = stock.reset(seed=seed + i)
+        for _ in range(50):
+            obs, _, _, _, info = stock.step(policy(obs["observation"], obs["desired_goal"]))
+        success.append(float(info["is_success"]))
+    stock.close()
+    return np.array(success)
+
+
+def mjx_success(policy: Policy, task: str, first: list[dict]) -> np.ndarray:
+    env = envs.make(task)
+    goals = jnp.asarray(np.stack([o["desired_goal"] for o in first]), jnp.float32)
+    if env.config.has_object:
+        objs = jnp.asarray(np.stack([o["observation"][3:5] for o in first]), jnp.float32)
+        reset = jax.jit(jax.vmap(env.reset_to))
+    else:
+        objs = jnp.zeros((len(first), 2))
+        reset = jax.jit(jax.vmap(lambda k, g, _: env.reset_to(k, g)))
+    step = jax.jit(jax.vmap(env.step))
+    state = reset(jax.random.split(jax.random.PRNGKey(0), len(first)), goals, objs)
+    for _ in range(env.episode_length):
+        obs = jax.device_get(state.obs)
+        state = step(state, jnp.asarray(policy(obs["observation"], obs["desired_goal"])))
+    return np.asarray(state.info["is_success"], np.float64)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("policies", nargs="+", help="exported policy paths (.npz/.json or stem)")
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="benchmarks/results/transfer.json")
+    args = p.parse_args(argv)
+    if args.episodes < 1:
+        p.error("--episodes must be >= 1")
+    rows = []
+    for path in args.policies:
+        try:
+            policy = Policy.load(path)
+        except (FileNotFoundError, PolicyFormatError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        task = envs.canonical_name(policy.env)
+        env_id = envs.gym_id(task)
+        first = initial_conditions(env_id, args.episodes, args.seed)
+        ours = mjx_success(policy, task, first)
+        theirs = gymnasium_success(policy, env_id, args.episodes, args.seed)
+        rows.append(
+            {
+                "policy": path,
+                "env": env_id,
+                "episodes": args.episodes,
+                "mjx_success": float(ours.mean()),
+                "gymnasium_success": float(theirs.mean()),
+                "gap_points": float(100 * (ours.mean() - theirs.mean())),
+                "both": int((ours * theirs).sum()),
+                "mjx_only": int((ours * (1 - theirs)).sum()),
+                "gymnasium_only": int(((1 - ours) * theirs).sum()),
+            }
+        )
+    lines = [
+        "| policy | env | episodes | MJX success | FetchX-v4 success | gap (points) | paired: both / MJX only / FetchX-v4 only |",
+        "|---|---|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['policy']} | {r['env']} | {r['episodes']} | {r['mjx_success']:.2f} | "
+            f"{r['gymnasium_success']:.2f} | {r['gap_points']:+.0f} | "
+            f"{r['both']} / {r['mjx_only']} / {r['gymnasium_only']} |"
+        )
+    report.save("transfer.py", argv, args.out, rows, lines)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
