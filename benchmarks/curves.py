@@ -5,6 +5,7 @@ then draws one PNG per experiment with sicm_jax.plot.
     python benchmarks/curves.py fig3_reach                  # the paper's budget
     python benchmarks/curves.py fig3_push --epochs 10 --seeds 3 --methods ddpg_her ddpg_her_sicm
     python benchmarks/curves.py fig3_reach --collect-only
+    python benchmarks/curves.py clip_push                  # runs with a "name" are labelled by it
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ import argparse
 import os
 import sys
 
+import numpy as np
+
 from sicm_jax import experiments as ex
 from sicm_jax.plot import plot
 from sicm_jax.runner import run
@@ -27,7 +30,8 @@ def main(argv: list[str] | None = None) -> int:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     p.add_argument(
-        "experiment", help="fig3_reach, fig3_push, fig3_pick_and_place, fig4 (experiments/*.json)"
+        "experiment",
+        help="fig3_reach, fig3_push, fig3_pick_and_place, fig4, clip_push (experiments/*.json)",
     )
     p.add_argument("--methods", nargs="+", default=None, help="subset of the experiment's methods")
     p.add_argument("--epochs", type=int, default=None, help="cap epochs per run (partial)")
@@ -46,17 +50,24 @@ def main(argv: list[str] | None = None) -> int:
     if not args.collect_only:
         for r in runs:
             run(ex.run_config(r), ex.run_dir(args.root, r), quiet=args.quiet)
-    dirs = [
-        ex.run_dir(args.root, r) for r in runs if ex.read_log(ex.run_dir(args.root, r)) is not None
-    ]
+    done = [r for r in runs if ex.read_log(ex.run_dir(args.root, r)) is not None]
+    dirs = [ex.run_dir(args.root, r) for r in done]
+    labels = [r.get("name") for r in done]
     if not dirs:
         print("error: no finished run to plot", file=sys.stderr)
         return 2
     partial = any(ex.is_partial(r) for r in runs)
     env = runs[0]["env"]
     title = f"{experiment['name']}: MJX Fetch {env}" + (" (PARTIAL budget)" if partial else "")
-    out = plot(dirs, os.path.join(args.root, f"{experiment['name']}.png"), title=title)
+    out = plot(dirs, os.path.join(args.root, f"{experiment['name']}.png"), title, labels)
     print(f"wrote {out}")
+    for r, d in zip(done, dirs):
+        rows = ex.read_log(d)["rows"]
+        final = rows[-1]["test_success"]
+        print(
+            f"{ex.run_name(r)}: {rows[-1]['episodes']:,} episodes, final test success "
+            f"{np.mean(final):.3f} +- {np.std(final):.3f} over {len(final)} seeds"
+        )
     return 0
 
 

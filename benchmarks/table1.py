@@ -3,8 +3,11 @@ success rate (Reach 100%, Push 100%, PickAndPlace 97.5%; mean over seeds).
 
 Runs (or collects, if already finished) the grid of experiments/table1.json, one
 vmapped multi-seed program per env and method, resumably: re-running picks up every
-run where it stopped. Then writes a markdown table with the paper's numbers beside
-ours, the ratios S-ICM/HER and PER/HER, and the compute time per method.
+run where it stopped. A run stops once its mean-over-seeds test success has held the
+threshold for --patience (2) consecutive test rounds, or at its epochs (the paper's,
+or --epochs). Then writes a markdown table with the paper's numbers beside ours (the
+crossing of the mean-over-seeds curve, and the median and range of the seeds' own
+crossings), the ratios S-ICM/HER and PER/HER, and the compute time per method.
 
     python benchmarks/table1.py                                  # the full paper grid
     python benchmarks/table1.py --envs reach --epochs 10         # partial: labelled so
@@ -36,6 +39,41 @@ def _fmt(n):
     return f"{n:,}" if n is not None else "not reached"
 
 
+def seed_summary(crossings: list[int | None]) -> dict:
+    """Median and range of the seeds' own crossings; a seed that never crossed counts
+    as later than every crossing (so the median is None if half or more never did)."""
+    reached = sorted(c for c in crossings if c is not None)
+    n = len(crossings)
+    ranked = reached + [None] * (n - len(reached))
+    if n == 0:
+        median = None
+    elif n % 2:
+        median = ranked[n // 2]
+    else:
+        lo, hi = ranked[n // 2 - 1], ranked[n // 2]
+        median = None if lo is None or hi is None else (lo + hi) / 2
+    return {
+        "seeds_reached": len(reached),
+        "seeds": n,
+        "median": median,
+        "min": reached[0] if reached else None,
+        "max": reached[-1] if reached else None,
+    }
+
+
+def _seed_cell(s: dict) -> str:
+    if not s["seeds_reached"]:
+        return f"0/{s['seeds']} seeds"
+    med = f"{s['median']:,.0f}" if s["median"] is not None else "not reached"
+    return f"{med} ({s['min']:,}-{s['max']:,}), {s['seeds_reached']}/{s['seeds']} seeds"
+
+
+def stop_options(experiment: dict, run: dict, patience: int) -> dict:
+    """The generic stop rule set for a Table I run: its task's threshold, held for
+    `patience` consecutive test rounds (the cap is the run's epochs)."""
+    return {"stop_at_success": experiment["thresholds"][run["env"]], "stop_patience": patience}
+
+
 def build_table(
     root: str, experiment: dict, budget: ex.Budget, envs_: list[str]
 ) -> tuple[str, dict]:
@@ -50,36 +88,46 @@ def build_table(
         if log is not None:
             rows = log["rows"]
             cfg = log["config"]
+            seeds = ex.seed_crossings(rows, thresholds[r["env"]])
+            rounds, _ = ex.test_rounds(rows)
             entry.update(
                 epochs_done=len(rows),
                 epochs_planned=cfg["epochs"],
+                stopped=rows[-1].get("stopped"),
                 seeds=cfg["seeds"],
                 episodes_done=rows[-1]["episodes"],
+                test_resolution_episodes=int(rounds[0]),  # training episodes per test round
                 final_success=rows[-1]["test_success_mean"],
                 episodes_to_threshold=ex.episodes_to_threshold(rows, thresholds[r["env"]]),
                 episodes_to_threshold_interpolated=ex.episodes_to_threshold(
                     rows, thresholds[r["env"]], interpolate=True
                 ),
+                seed_crossings=seeds,
+                seed_crossing_summary=seed_summary(seeds),
                 **ex.compute_seconds(rows),
             )
         data.setdefault(r["env"], {})[r["method"]] = entry
 
     lines = [
         "| method | "
-        + " | ".join(f"{ENV_NAMES[e]} ({thresholds[e]:.1%}) paper | ours" for e in data)
+        + " | ".join(
+            f"{ENV_NAMES[e]} ({thresholds[e]:.1%}) paper | ours | ours, per seed" for e in data
+        )
         + " |",
-        "|---|" + "---:|---:|" * len(data),
+        "|---|" + "---:|---:|---:|" * len(data),
     ]
     for m in METHODS:
         cells = []
         for e in data:
             d = data[e].get(m, {})
-            ours = "not run"
+            ours, per_seed = "not run", ""
             if "epochs_done" in d and d["episodes_to_threshold"] is not None:
                 ours = f"{d['episodes_to_threshold']:,} ({d['episodes_to_threshold_interpolated']:,.0f})"
             if "epochs_done" in d and d["episodes_to_threshold"] is None:
                 ours = f"not reached in {d['episodes_done']:,} (final {d['final_success']:.1%})"
-            cells += [_fmt(ex.PAPER_TABLE1[e][m]), ours]
+            if "epochs_done" in d:
+                per_seed = _seed_cell(d["seed_crossing_summary"])
+            cells += [_fmt(ex.PAPER_TABLE1[e][m]), ours, per_seed]
         lines.append(f"| {NAMES[m]} | " + " | ".join(cells) + " |")
 
     def ratio(e, a, b, paper):
@@ -133,7 +181,7 @@ def build_table(
     lines += timing
     partial = any(d["partial"] for env in data.values() for d in env.values())
     done = all(
-        "epochs_done" in d and d["epochs_done"] >= d["epochs_planned"]
+        "epochs_done" in d and (d["epochs_done"] >= d["epochs_planned"] or d["stopped"])
         for env in data.values()
         for d in env.values()
     )
@@ -149,17 +197,17 @@ def build_table(
         )
     budget_lines = [
         "",
-        "| env | method | seeds | epochs done / planned | episodes | final test success |",
-        "|---|---|---:|---:|---:|---:|",
+        "| env | method | seeds | epochs done / planned | episodes | test every (episodes) | final test success | stopped |",
+        "|---|---|---:|---:|---:|---:|---:|---|",
     ]
     for e in data:
         for m, d in data[e].items():
             if "epochs_done" in d:
                 budget_lines.append(
-                    f"| {e} | {m} | {d['seeds']} | {d['epochs_done']} / {d['epochs_planned']} | {d['episodes_done']:,} | {d['final_success']:.3f} |"
+                    f"| {e} | {m} | {d['seeds']} | {d['epochs_done']} / {d['epochs_planned']} | {d['episodes_done']:,} | {d['test_resolution_episodes']:,} | {d['final_success']:.3f} | {'threshold held' if d['stopped'] else '-'} |"
                 )
             else:
-                budget_lines.append(f"| {e} | {m} | - | not run | - | - |")
+                budget_lines.append(f"| {e} | {m} | - | not run | - | - | - | - |")
     text = "\n".join([*status, "", *lines, *budget_lines]) + "\n"
     return text, data
 
@@ -173,6 +221,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
     p.add_argument("--epochs", type=int, default=None, help="cap epochs per run (partial grid)")
     p.add_argument("--seeds", type=int, default=None, help="cap seeds per run (partial grid)")
+    p.add_argument(
+        "--patience",
+        type=int,
+        default=2,
+        help="stop a run once the threshold held this many consecutive test rounds",
+    )
+    p.add_argument(
+        "--no-stop", action="store_true", help="run every planned epoch, even past the threshold"
+    )
     p.add_argument("--root", default="results", help="where runs/ and the tables go")
     p.add_argument(
         "--collect-only", action="store_true", help="do not train, only rebuild the table"
@@ -186,14 +243,19 @@ def main(argv: list[str] | None = None) -> int:
         for r in experiment["runs"]:
             if r["env"] in args.envs and r["method"] in args.methods:
                 r = budget.apply(r)
-                run(ex.run_config(r), ex.run_dir(args.root, r), quiet=args.quiet)
+                stop = {} if args.no_stop else stop_options(experiment, r, args.patience)
+                run(ex.run_config({**r, **stop}), ex.run_dir(args.root, r), quiet=args.quiet)
     text, data = build_table(args.root, experiment, budget, args.envs)
     header = (
         f"# Table I reproduction\n\nCommand: `python benchmarks/table1.py {' '.join(argv if argv is not None else sys.argv[1:])}`  \n"
         f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores, no GPU; written {time.strftime('%Y-%m-%d %H:%M')}.  \n"
         "Episodes are training episodes (400 per epoch: the paper's 4 workers x 100), "
-        "taken at the first epoch whose mean test success over seeds reaches the threshold (resolution: one epoch, 400 episodes); "
-        "in brackets, the crossing interpolated linearly between that epoch and the previous one.\n\n"
+        "taken at the first test round whose mean test success over seeds reaches the threshold "
+        "(resolution: the runs' test rounds, every test_every cycles; see the budget table); "
+        "in brackets, the crossing interpolated linearly between that round and the previous one. "
+        "Per seed: the median of the seeds' own first crossings, their range, and how many seeds crossed. "
+        f"Runs stop once the mean has held the threshold for {args.patience} consecutive test rounds"
+        f"{' (disabled: --no-stop)' if args.no_stop else ''}.\n\n"
     )
     os.makedirs(args.root, exist_ok=True)
     with open(os.path.join(args.root, "table1.md"), "w") as f:

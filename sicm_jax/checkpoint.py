@@ -32,6 +32,19 @@ class Checkpointer:
         self.manager.save(epoch, args=ocp.args.StandardSave(state))
         self.manager.wait_until_finished()
 
+    def buffer_capacity(self, epoch: int) -> int:
+        """Episode slots per worker of the replay buffer saved at `epoch` (read from the
+        checkpoint's metadata, without loading it): runs allocate their buffer for the
+        epochs planned, so a run extended since has a smaller one on disk."""
+        checkpointer = ocp.StandardCheckpointer()
+        try:
+            meta = checkpointer.metadata(os.path.join(self.directory, str(epoch), "default"))
+        finally:
+            checkpointer.close()
+        tree = getattr(meta, "item_metadata", meta)
+        tree = getattr(tree, "tree", tree)
+        return int(tree["buffer"]["data"]["obs"].shape[-3])
+
     def restore(self, epoch: int, like: Any) -> Any:
         """Restore into the structure, dtypes and shardings of `like` (a state or its
         abstract shape), so a resumed run continues on the same devices."""

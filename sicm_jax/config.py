@@ -26,19 +26,38 @@ METHODS: dict[str, dict[str, bool]] = {
 }
 
 SCHEDULES: dict[str, dict[str, Any]] = {
-    # 4 workers x 100 episodes per epoch, 40 batches of 4 x 256 per cycle.
-    "paper": dict(n_cycles=50, n_envs=8, n_batches=40, batch_size=1024, n_test_episodes=40),
+    # 4 workers x 100 episodes per epoch, 40 batches of 4 x 256 per cycle; each worker
+    # tests 10 rollouts x 2 envs (80 test episodes) and keeps 1e6 transitions (4e6).
+    "paper": dict(
+        n_cycles=50,
+        n_envs=8,
+        n_batches=40,
+        batch_size=1024,
+        n_test_episodes=80,
+        buffer_size=4_000_000,
+    ),
     # A quarter of the paper's epoch with the same update-to-data ratio per episode.
-    "small": dict(n_cycles=10, n_envs=8, n_batches=40, batch_size=256, n_test_episodes=20),
+    "small": dict(
+        n_cycles=10,
+        n_envs=8,
+        n_batches=40,
+        batch_size=256,
+        n_test_episodes=20,
+        buffer_size=1_000_000,
+    ),
     # Seconds per epoch, for tests.
-    "ci": dict(n_cycles=5, n_envs=4, n_batches=10, batch_size=128, n_test_episodes=8),
+    "ci": dict(
+        n_cycles=5, n_envs=4, n_batches=10, batch_size=128, n_test_episodes=8, buffer_size=1_000_000
+    ),
 }
 
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """Every knob of a run. Derived values (gamma, eta, epochs) are resolved by
-    `resolve()` so that a saved config states exactly what ran."""
+    """Every knob of a run. Derived values (gamma, eta, epochs, the schedule's budget,
+    test_every) are resolved by `resolve()` so that a saved config states exactly what
+    ran. `per_beta_updates` is the exception: it is fixed when a run starts, so the
+    runner (not `resolve`) fills it in before writing config.json."""
 
     env: str = "push"
     method: str = "ddpg_her_sicm"
@@ -52,8 +71,12 @@ class TrainConfig:
     n_batches: int | None = None
     batch_size: int | None = None
     n_test_episodes: int | None = None
+    # Cycles between test rounds (None: n_cycles, one round at the end of each epoch).
+    test_every: int | None = None
     n_workers: int = 1
-    buffer_size: int = 1_000_000  # transitions, over all workers
+    # Replay capacity in transitions over all workers (None: from `schedule`, 4e6 at
+    # `paper` = the original code's 1e6 per worker). Full: random slots are overwritten.
+    buffer_size: int | None = None
     # Which parts are on (None: from `method`).
     her: bool | None = None
     per: bool | None = None
@@ -64,6 +87,9 @@ class TrainConfig:
     actor_lr: float = 1e-3
     critic_lr: float = 1e-3
     action_l2: float = 1.0
+    # Upper clip of the critic's target (lower: -1/(1-gamma)). 0 as the original code
+    # (clip_pos_returns=True); with S-ICM, eta/(1-gamma) keeps the intrinsic bonus.
+    clip_return_upper: float = 0.0
     hidden: tuple[int, ...] = (256, 256, 256)
     noise_eps: float = 0.2
     random_eps: float = 0.3
@@ -81,6 +107,14 @@ class TrainConfig:
     per_alpha: float = 0.6
     per_beta0: float = 0.4
     per_eps: float = 1e-6
+    # Updates over which beta anneals from per_beta0 to 1. None: the whole run as planned
+    # when it starts (epochs x n_cycles x n_batches); the runner writes that number into
+    # config.json, so a run extended later with a larger `epochs` keeps its schedule.
+    per_beta_updates: int | None = None
+    # Stop once the mean-over-seeds test success has been >= stop_at_success for
+    # stop_patience consecutive test rounds (checked at epoch ends; None: never).
+    stop_at_success: float | None = None
+    stop_patience: int = 2
 
     def resolve(self) -> TrainConfig:
         """Fill every None from the env/method/schedule, then validate."""
@@ -101,6 +135,8 @@ class TrainConfig:
             fill["eta"] = ETA[env]
         if self.gamma is None:
             fill["gamma"] = 1.0 - 1.0 / envs.default_config(env).episode_length
+        if self.test_every is None:
+            fill["test_every"] = fill.get("n_cycles", self.n_cycles)
         cfg = dataclasses.replace(self, **fill)
         cfg.validate()
         return cfg
@@ -114,6 +150,9 @@ class TrainConfig:
             "n_batches",
             "batch_size",
             "n_workers",
+            "test_every",
+            "buffer_size",
+            "stop_patience",
         )
         for name in positive_int:
             v = getattr(self, name)
@@ -128,8 +167,31 @@ class TrainConfig:
                 raise ValueError(
                     f"{name}={getattr(self, name)} must divide among n_workers={self.n_workers}"
                 )
+        if self.n_cycles % self.test_every:
+            divisors = [d for d in range(1, self.n_cycles + 1) if self.n_cycles % d == 0]
+            raise ValueError(
+                f"test_every={self.test_every} must divide n_cycles={self.n_cycles} "
+                f"(valid: {', '.join(map(str, divisors))})"
+            )
         if self.buffer_size < self.n_envs * 50:
-            raise ValueError("buffer_size must hold at least one cycle of episodes")
+            raise ValueError(
+                f"buffer_size={self.buffer_size} must hold at least one cycle of episodes "
+                f"(>= n_envs x 50 = {self.n_envs * 50})"
+            )
+        if not self.clip_return_upper >= 0.0:  # also rejects NaN; inf = no upper clip
+            raise ValueError(f"clip_return_upper must be in [0, inf], got {self.clip_return_upper}")
+        if self.per_beta_updates is not None and (
+            not isinstance(self.per_beta_updates, int)
+            or isinstance(self.per_beta_updates, bool)
+            or self.per_beta_updates < 1
+        ):
+            raise ValueError(
+                f"per_beta_updates must be a positive integer or None, got {self.per_beta_updates!r}"
+            )
+        if self.stop_at_success is not None and not 0.0 < self.stop_at_success <= 1.0:
+            raise ValueError(
+                f"stop_at_success must be in (0, 1] or None, got {self.stop_at_success}"
+            )
         if not (self.eta is None or self.eta >= 0):
             raise ValueError(f"eta must be >= 0, got {self.eta}")
         if not (self.gamma is None or 0.0 < self.gamma < 1.0):
@@ -166,6 +228,17 @@ class TrainConfig:
     @property
     def episodes_per_epoch(self) -> int:
         return self.n_cycles * self.n_envs
+
+    @property
+    def test_rounds_per_epoch(self) -> int:
+        return self.n_cycles // self.test_every
+
+    @property
+    def beta_updates(self) -> int:
+        """The PER beta horizon: `per_beta_updates`, or the whole run as now planned."""
+        if self.per_beta_updates is not None:
+            return self.per_beta_updates
+        return self.epochs * self.n_cycles * self.n_batches
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)

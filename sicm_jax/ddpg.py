@@ -1,5 +1,6 @@
 """DDPG (Lillicrap et al.) with the original HER code's choices: target clipped to
-[-1/(1-gamma), 0], actor loss -Q + action_l2 * ||a||^2, Adam for both, polyak-averaged
+[-1/(1-gamma), 0] (the upper end is `clip_upper`: the original's clip_pos_returns=True
+is 0, False is inf; with S-ICM's positive bonus, eta/(1-gamma) keeps it), actor loss -Q + action_l2 * ||a||^2, Adam for both, polyak-averaged
 targets updated once per cycle.
 
 The learner sees batches, never buffers: {"obs", "action", "reward", "next_obs",
@@ -60,6 +61,7 @@ class DDPG:
         action_l2: float = 1.0,
         noise_eps: float = 0.2,
         random_eps: float = 0.3,
+        clip_upper: float = 0.0,
     ):
         self.actor_net = Actor(action_size=action_size, hidden=tuple(hidden))
         self.critic_net = Critic(hidden=tuple(hidden))
@@ -67,6 +69,9 @@ class DDPG:
         self.gamma, self.polyak, self.action_l2 = gamma, polyak, action_l2
         self.noise_eps, self.random_eps = noise_eps, random_eps
         self.clip_return = 1.0 / (1.0 - gamma)
+        if not clip_upper >= 0.0:
+            raise ValueError(f"clip_upper must be in [0, inf], got {clip_upper}")
+        self.clip_upper = clip_upper
         self.actor_tx, self.critic_tx = optax.adam(actor_lr), optax.adam(critic_lr)
 
     def init(self, key: jax.Array) -> DDPGState:
@@ -103,7 +108,7 @@ class DDPG:
         next_a = self.actor_net.apply(state.target_actor, batch["next_obs"])
         next_q = self.critic_net.apply(state.target_critic, batch["next_obs"], next_a)
         target = batch["reward"] + self.gamma * next_q
-        return jax.lax.stop_gradient(jnp.clip(target, -self.clip_return, 0.0))
+        return jax.lax.stop_gradient(jnp.clip(target, -self.clip_return, self.clip_upper))
 
     def critic_loss(self, critic: dict, state: DDPGState, batch: Batch) -> tuple[jax.Array, tuple]:
         q = self.critic_net.apply(critic, batch["obs"], batch["action"])

@@ -58,12 +58,18 @@ def load_experiment(name_or_path: str) -> dict[str, Any]:
         return json.load(f)
 
 
+def run_name(run: dict[str, Any]) -> str:
+    """A run's label and directory name: its optional "name" (variants of one method,
+    e.g. two clips), else its method."""
+    return run.get("name", run["method"])
+
+
 def run_config(run: dict[str, Any]) -> TrainConfig:
-    return TrainConfig(**run).resolve()
+    return TrainConfig(**{k: v for k, v in run.items() if k != "name"}).resolve()
 
 
 def run_dir(root: str, run: dict[str, Any]) -> str:
-    return os.path.join(root, "runs", run["env"], run["method"])
+    return os.path.join(root, "runs", run["env"], run_name(run))
 
 
 def is_partial(run: dict[str, Any]) -> bool:
@@ -86,23 +92,63 @@ def read_log(out_dir: str) -> dict[str, Any] | None:
     return {"config": config, "rows": rows} if rows else None
 
 
+def test_rounds(rows: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray]:
+    """Every test round of a run's metrics rows, in order: (training episodes before
+    the round [R], test success [R, seeds]). Rows list their rounds in `tests` (one per
+    `test_every` cycles); a row without it (older logs) is one round at its epoch's end."""
+    episodes, success = [], []
+    for r in rows:
+        rounds = r.get("tests") or [{"episodes": r["episodes"], "test_success": r["test_success"]}]
+        for t in rounds:
+            episodes.append(int(t["episodes"]))
+            success.append(np.atleast_1d(np.asarray(t["test_success"], np.float64)))
+    if not episodes:
+        return np.zeros(0, np.int64), np.zeros((0, 0))
+    return np.asarray(episodes), np.stack(success)
+
+
+def first_crossing(
+    episodes: np.ndarray, success: np.ndarray, threshold: float, interpolate: bool = False
+) -> float | None:
+    """Training episodes at the first test round whose success (one curve) reaches
+    `threshold`; None if never. With `interpolate`, placed linearly between that round
+    and the one before it (from 0 episodes / 0 success before the first)."""
+    prev_eps, prev_s = 0.0, 0.0
+    for e, s in zip(episodes, success):
+        s = float(s)
+        if s >= threshold - 1e-9:
+            if not interpolate or s <= prev_s:
+                return int(e)
+            return prev_eps + (threshold - prev_s) / (s - prev_s) * (float(e) - prev_eps)
+        prev_eps, prev_s = float(e), s
+    return None
+
+
 def episodes_to_threshold(
     rows: list[dict[str, Any]], threshold: float, interpolate: bool = False
 ) -> float | None:
-    """Training episodes at the first epoch whose test success, averaged over seeds,
-    reaches `threshold` (the paper's Table I measure); None if never reached.
+    """Training episodes at the first test round whose test success, averaged over
+    seeds, reaches `threshold` (the paper's Table I measure); None if never reached.
+    The resolution is the run's test_every (one epoch, 400 episodes, by default)."""
+    episodes, success = test_rounds(rows)
+    return first_crossing(episodes, success.mean(axis=1), threshold, interpolate)
 
-    With `interpolate`, the crossing is placed linearly between that epoch and the one
-    before it (from 0 episodes / 0 success before the first), a finer estimate than the
-    one-epoch resolution."""
-    prev_eps, prev_s = 0.0, 0.0
-    for r in rows:
-        s = float(np.mean(r["test_success"]))
-        if s >= threshold - 1e-9:
-            if not interpolate or s <= prev_s:
-                return int(r["episodes"])
-            return prev_eps + (threshold - prev_s) / (s - prev_s) * (r["episodes"] - prev_eps)
-        prev_eps, prev_s = float(r["episodes"]), s
+
+def seed_crossings(rows: list[dict[str, Any]], threshold: float) -> list[int | None]:
+    """Each seed's own first crossing of `threshold` (None: not reached)."""
+    episodes, success = test_rounds(rows)
+    return [first_crossing(episodes, success[:, k], threshold) for k in range(success.shape[1])]
+
+
+def held_threshold(rows: list[dict[str, Any]], threshold: float, patience: int) -> int | None:
+    """Index of the first test round at which the mean-over-seeds test success has been
+    >= threshold for `patience` consecutive rounds (the stop rule); None if never."""
+    _, success = test_rounds(rows)
+    held = 0
+    for i, s in enumerate(success.mean(axis=1) if success.size else []):
+        held = held + 1 if s >= threshold - 1e-9 else 0
+        if held >= patience:
+            return i
     return None
 
 

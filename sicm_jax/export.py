@@ -53,7 +53,7 @@ def write(path: str, policy_params: dict, config, env) -> str:
         "env": config.env,
         "method": config.method,
         "seed_config": config.seed,
-        "observation_size": int(env.observation_size),
+        "observation_size": int(env.observation_dim),
         "goal_size": int(env.goal_size),
         "action_size": int(env.action_size),
         "observation_layout": [list(x) for x in OBSERVATION_LAYOUT[config.env]],

@@ -1,6 +1,10 @@
 """Actor, critic and S-ICM forward model (flax.linen), sized as in the paper and the
 original HER code: 3 x 256 ReLU for actor and critic, 256 ReLU then dim(s)+dim(g) for
-the forward model."""
+the forward model.
+
+Initialisation as the original HER code's `her/util.py` `nn`: every dense kernel
+Glorot-uniform (tf.contrib.layers.xavier_initializer), biases zero. The paper does not
+say how its forward model is initialised; it uses the same MLP, so the same scheme."""
 
 from __future__ import annotations
 
@@ -10,6 +14,9 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+KERNEL_INIT = nn.initializers.glorot_uniform()  # U(+-sqrt(6 / (fan_in + fan_out)))
+BIAS_INIT = nn.initializers.zeros
+
 
 class MLP(nn.Module):
     hidden: Sequence[int]
@@ -18,8 +25,8 @@ class MLP(nn.Module):
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for h in self.hidden:
-            x = nn.relu(nn.Dense(h)(x))
-        return nn.Dense(self.out)(x)
+            x = nn.relu(nn.Dense(h, kernel_init=KERNEL_INIT, bias_init=BIAS_INIT)(x))
+        return nn.Dense(self.out, kernel_init=KERNEL_INIT, bias_init=BIAS_INIT)(x)
 
 
 class Actor(nn.Module):

@@ -81,24 +81,55 @@ def update(tree: SumTree, idx: jax.Array, priority: jax.Array, alpha: float | ja
     the touched leaves are first reset to a sentinel below every valid value, then
     scatter-maxed, so the result may also *decrease* relative to the old leaf. Each ancestor is
     written as the sum of its (already final) children, so duplicates there write identical
-    values. ``max_priority`` becomes ``max(max_priority, max(priority))``.
+    values. ``max_priority`` becomes ``max(max_priority, max(finite priority))``.
+
+    Non-finite priorities (NaN, inf: a diverged TD error) are skipped: they never enter the
+    tree or ``max_priority`` (which would otherwise give every later transition a NaN or
+    infinite priority, for good); a leaf whose entries are all non-finite keeps its old
+    value. Use ``jnp.isfinite(priority)`` to count them.
 
     idx must lie in [0, capacity); anything else is undefined.
     """
     capacity = tree.capacity
     idx = jnp.asarray(idx, jnp.int32)
-    priority = jnp.maximum(jnp.asarray(priority, jnp.float32), 0.0)
+    priority = jnp.asarray(priority, jnp.float32)
+    finite = jnp.isfinite(priority)
+    priority = jnp.where(finite, jnp.maximum(priority, 0.0), 0.0)
     value = jnp.where(priority > 0, priority ** jnp.asarray(alpha, jnp.float32), 0.0)
 
     node = idx + capacity
-    t = tree.tree.at[node].set(-1.0)  # sentinel: every valid value (>= 0) beats it
-    t = t.at[node].max(value)
+    write = jnp.where(finite, node, 2 * capacity)  # out of range: the write is dropped
+    t = tree.tree.at[write].set(-1.0, mode="drop")  # sentinel: every valid value (>= 0) beats it
+    t = t.at[write].max(value, mode="drop")
     for _ in range(_depth(capacity)):  # static: log2(capacity) levels
         node = node >> 1
         t = t.at[node].set(t[2 * node] + t[2 * node + 1])
 
     max_priority = jnp.maximum(tree.max_priority, jnp.max(priority, initial=0.0))
     return SumTree(tree=t, max_priority=max_priority)
+
+
+def grow(tree: SumTree, n_items: int) -> SumTree:
+    """The same priorities in a tree for ``n_items`` (>= the current capacity): leaves
+    copied, every internal node recomputed as the sum of its children, so the result is
+    bit-for-bit the tree that ``init(n_items)`` plus the same updates would hold (the extra
+    leaves are zero, the extra levels add exact zeros) and samples identically. Works on
+    stacked trees (leading axes) too."""
+    old, new = tree.capacity, leaf_capacity(n_items)
+    if new < old:
+        raise ValueError(f"cannot shrink a sum-tree of {old} leaves to {new}")
+    if new == old:
+        return tree
+    lead = tree.tree.shape[:-1]
+    t = jnp.zeros(lead + (2 * new,), jnp.float32)
+    t = t.at[..., new : new + old].set(tree.tree[..., old:])
+    lo = new
+    while lo > 1:  # static: one level at a time, bottom up
+        lo //= 2
+        t = t.at[..., lo : 2 * lo].set(
+            t[..., 2 * lo : 4 * lo : 2] + t[..., 2 * lo + 1 : 4 * lo : 2]
+        )
+    return SumTree(tree=t, max_priority=tree.max_priority)
 
 
 def set_max(tree: SumTree, idx: jax.Array, alpha: float | jax.Array) -> SumTree:

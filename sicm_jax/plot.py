@@ -4,7 +4,8 @@ one standard deviation over seeds shaded, one line per method.
     python -m sicm_jax.plot RUN_DIR [RUN_DIR ...] [--out curves.png] [--title T]
 
 Runs of the same method and env (several out_dirs of single seeds, or one vmapped
-multi-seed run) are pooled per method.
+multi-seed run) are pooled per method (or per label, where labels are given). Every
+test round is a point (several per epoch with test_every < n_cycles).
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ from collections import defaultdict
 
 import numpy as np
 
+from sicm_jax.experiments import test_rounds
+
 LABELS = {
     "ddpg": "DDPG",
     "ddpg_sicm": "DDPG+S-ICM",
@@ -28,7 +31,7 @@ LABELS = {
 
 
 def load_run(run_dir: str) -> dict:
-    """config + per-seed test success curves [seeds, epochs] and episode counts."""
+    """config + per-seed test success curves [seeds, test rounds] and episode counts."""
     cfg_path, met_path = (
         os.path.join(run_dir, "config.json"),
         os.path.join(run_dir, "metrics.jsonl"),
@@ -43,18 +46,19 @@ def load_run(run_dir: str) -> dict:
         rows = [json.loads(line) for line in f if line.strip()]
     if not rows:
         raise ValueError(f"{run_dir} has no finished epoch yet")
-    return {
-        "config": config,
-        "episodes": np.array([r["episodes"] for r in rows]),
-        "success": np.array([r["test_success"] for r in rows]).T,  # [seeds, epochs]
-    }
+    episodes, success = test_rounds(rows)
+    return {"config": config, "episodes": episodes, "success": success.T}  # [seeds, rounds]
 
 
-def group_by_method(runs: list[dict]) -> dict[tuple[str, str], dict]:
-    """Pool seeds of runs with the same env and method (truncated to common epochs)."""
+def group_by_method(
+    runs: list[dict], labels: list[str | None] | None = None
+) -> dict[tuple[str, str], dict]:
+    """Pool seeds of runs with the same env and method, or label where one is given
+    (truncated to common test rounds)."""
     groups: dict[tuple[str, str], list] = defaultdict(list)
-    for r in runs:
-        groups[(r["config"]["env"], r["config"]["method"])].append(r)
+    labels = labels or [None] * len(runs)
+    for r, label in zip(runs, labels):
+        groups[(r["config"]["env"], label or r["config"]["method"])].append(r)
     out = {}
     for key, rs in groups.items():
         n = min(len(r["episodes"]) for r in rs)
@@ -65,17 +69,23 @@ def group_by_method(runs: list[dict]) -> dict[tuple[str, str], dict]:
     return out
 
 
-def plot(run_dirs: list[str], out: str, title: str | None = None) -> str:
+def plot(
+    run_dirs: list[str],
+    out: str,
+    title: str | None = None,
+    labels: list[str | None] | None = None,
+) -> str:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    groups = group_by_method([load_run(d) for d in run_dirs])
+    groups = group_by_method([load_run(d) for d in run_dirs], labels)
+    order = lambda m: list(LABELS).index(m) if m in LABELS else len(LABELS)  # noqa: E731
     envs_in = sorted({env for env, _ in groups})
     fig, axes = plt.subplots(1, len(envs_in), figsize=(5.2 * len(envs_in), 3.8), squeeze=False)
     for ax, env in zip(axes[0], envs_in):
-        for (e, method), g in sorted(groups.items(), key=lambda kv: list(LABELS).index(kv[0][1])):
+        for (e, method), g in sorted(groups.items(), key=lambda kv: (order(kv[0][1]), kv[0][1])):
             if e != env:
                 continue
             mean, std = g["success"].mean(0), g["success"].std(0)

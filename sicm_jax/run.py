@@ -37,9 +37,15 @@ HELP = {
     "n_envs": "episodes per cycle, run as parallel envs",
     "n_batches": "minibatch updates per cycle",
     "batch_size": "minibatch size over all workers",
-    "n_test_episodes": "deterministic test episodes per epoch",
+    "n_test_episodes": "deterministic test episodes per test round (paper: 80)",
+    "test_every": "cycles between test rounds; must divide n_cycles (default: n_cycles)",
     "n_workers": "host devices used as workers (gradient-averaged)",
+    "buffer_size": "replay capacity in transitions, all workers (paper: 4e6); then random overwrite",
+    "clip_return_upper": "upper clip of the critic target, >= 0 (0: original; e.g. eta/(1-gamma))",
     "eta": "S-ICM clip on the intrinsic reward (default: paper's, 0.05 Reach / 0.8 others)",
+    "per_beta_updates": "PER beta anneal horizon in updates (default: the run's length at start)",
+    "stop_at_success": "stop when mean test success >= this, in (0, 1] (default: never)",
+    "stop_patience": "consecutive test rounds stop_at_success must hold, >= 1",
 }
 
 

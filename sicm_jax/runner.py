@@ -5,7 +5,10 @@ benchmark scripts are thin layers over `run`.
 
 Layout of `out_dir`:
     config.json        the resolved TrainConfig (what ran, every default filled in)
-    metrics.jsonl      one line per finished epoch, per-seed values as lists
+    metrics.jsonl      one line per finished epoch, per-seed values as lists; `tests`
+                       lists the epoch's test rounds (one per test_every cycles) with the
+                       training episodes before each; `stopped` (last line) says why a
+                       run with stop_at_success ended
     checkpoints/       orbax steps, one per epoch (the last two are kept)
     policy_seed{k}.npz/.json   exported actor + normaliser per seed (sicm_jax.export)
 """
@@ -26,12 +29,15 @@ from tqdm.auto import tqdm
 from sicm_jax import export
 from sicm_jax.checkpoint import Checkpointer
 from sicm_jax.config import TrainConfig
+from sicm_jax.experiments import held_threshold, test_rounds
 from sicm_jax.train import Trainer, TrainState, make_train
 
 # Fault injection for the resume tests: exit abruptly after this many cycle chunks.
 CRASH_ENV = "SICM_CRASH_AFTER_CHUNKS"
-# Fields that may change between a run and its continuation in the same out_dir.
-RESUMABLE_CHANGES = {"epochs"}
+# Fields that may change between a run and its continuation in the same out_dir: when
+# it ends. Extending `epochs` keeps what was fixed at the start (PER's beta horizon,
+# pinned in config.json) and grows the replay allocation exactly (Trainer.grow).
+RESUMABLE_CHANGES = {"epochs", "stop_at_success", "stop_patience"}
 
 
 @dataclasses.dataclass
@@ -40,18 +46,37 @@ class RunResult:
     config: TrainConfig
     history: list[dict[str, Any]]
     policies: list[str]
+    stopped: str | None = None  # why a run with stop_at_success ended
 
 
-def _check_same_run(out_dir: str, config: TrainConfig) -> None:
+def _saved_config(out_dir: str) -> TrainConfig | None:
     path = os.path.join(out_dir, "config.json")
     if not os.path.exists(path):
-        return
+        return None
     with open(path) as f:
-        old = TrainConfig.from_dict(json.load(f)).to_dict()
+        return TrainConfig.from_dict(json.load(f))
+
+
+def pin_start(config: TrainConfig, out_dir: str, resuming: bool) -> TrainConfig:
+    """The config with what is fixed when a run starts filled in: PER's beta horizon
+    (`per_beta_updates`) is the run's planned length when it starts, and stays that on
+    every resume, also one that extends `epochs`."""
+    if config.per_beta_updates is not None:
+        return config
+    old = _saved_config(out_dir) if resuming else None
+    if old is not None and old.per_beta_updates is not None:
+        return dataclasses.replace(config, per_beta_updates=old.per_beta_updates)
+    return dataclasses.replace(config, per_beta_updates=config.beta_updates)
+
+
+def _check_same_run(out_dir: str, config: TrainConfig, ignore: set[str] = frozenset()) -> None:
+    old = _saved_config(out_dir)
+    if old is None:
+        return
+    old = old.to_dict()
     new = config.to_dict()
-    diff = {
-        k: (old.get(k), new[k]) for k in new if old.get(k) != new[k] and k not in RESUMABLE_CHANGES
-    }
+    skip = RESUMABLE_CHANGES | set(ignore)
+    diff = {k: (old.get(k), new[k]) for k in new if old.get(k) != new[k] and k not in skip}
     if diff:
         lines = ", ".join(f"{k}: {a!r} -> {b!r}" for k, a, b in ((k, *v) for k, v in diff.items()))
         raise ValueError(
@@ -83,33 +108,72 @@ def _chunk_sizes(n_cycles: int, chunk: int) -> list[int]:
     return sizes + ([n_cycles % chunk] if n_cycles % chunk else [])
 
 
+def epoch_plan(n_cycles: int, test_every: int, chunk: int) -> list[list[int]]:
+    """An epoch as test rounds, each a list of jitted chunks of <= chunk cycles: the
+    cycles between two test rounds are split into chunks, never across a round."""
+    return [_chunk_sizes(test_every, chunk) for _ in range(n_cycles // test_every)]
+
+
 def epoch_row(metrics: dict[str, np.ndarray], wall: float, seeds: int) -> dict[str, Any]:
-    """One metrics.jsonl line from the vmapped epoch metrics ([seed] arrays)."""
+    """One metrics.jsonl line from the vmapped epoch metrics ([seed] arrays; the test
+    rounds' [seed, round] arrays become the `tests` list)."""
     per_seed = lambda k: [float(v) for v in np.asarray(metrics[k]).reshape(seeds)]  # noqa: E731
     row: dict[str, Any] = {
         "epoch": int(np.asarray(metrics["epoch"]).reshape(-1)[0]),
         "episodes": int(np.asarray(metrics["episodes"]).reshape(-1)[0]),
         "env_steps": int(np.asarray(metrics["env_steps"]).reshape(-1)[0]),
     }
+    rounds = np.asarray(metrics["round_test_success"]).reshape(seeds, -1)
+    round_eps = np.asarray(metrics["round_episodes"]).reshape(seeds, -1)[0]
     for k in sorted(metrics):
-        if k not in row:
+        if k not in row and not k.startswith("round_"):
             row[k] = per_seed(k)
+    row["tests"] = [
+        {"episodes": int(e), "test_success": [float(v) for v in rounds[:, i]]}
+        for i, e in enumerate(round_eps)
+    ]
     row["test_success_mean"] = float(np.mean(row["test_success"]))
     row["wall_time_s"] = wall
     return row
 
 
+def _restore(trainer: Trainer, ckpt: Checkpointer, epoch: int) -> TrainState:
+    """The checkpoint of `epoch` as saved: its buffer may be allocated for fewer epochs
+    than `trainer`'s (a run extended since), so restore into that allocation."""
+    saved = ckpt.buffer_capacity(epoch)
+    if saved != trainer.local_capacity:
+        trainer = Trainer(trainer.config, trainer.env, capacity=saved)
+    return ckpt.restore(epoch, trainer.init_seeds())
+
+
 def load_state(trainer: Trainer, out_dir: str, epoch: int | None = None) -> tuple[TrainState, int]:
     """The seeds-stacked training state that the run in `out_dir` checkpointed at
-    `epoch` (default: its last complete checkpoint), and that epoch."""
+    `epoch` (default: its last complete checkpoint), and that epoch. Its replay buffer
+    has the allocation it was saved with."""
     ckpt = Checkpointer(os.path.join(out_dir, "checkpoints"))
     try:
         epoch = ckpt.latest_epoch() if epoch is None else epoch
         if epoch is None:
             raise FileNotFoundError(f"{out_dir} has no complete checkpoint yet")
-        return ckpt.restore(epoch, trainer.init_seeds()), epoch
+        return _restore(trainer, ckpt, epoch), epoch
     finally:
         ckpt.close()
+
+
+def stop_reason(history: list[dict[str, Any]], config: TrainConfig) -> str | None:
+    """Why the run should stop now (stop_at_success held for stop_patience consecutive
+    test rounds), or None."""
+    if config.stop_at_success is None:
+        return None
+    i = held_threshold(history, config.stop_at_success, config.stop_patience)
+    if i is None:
+        return None
+    episodes, _ = test_rounds(history)
+    first = int(episodes[i - config.stop_patience + 1])
+    return (
+        f"mean test success >= {config.stop_at_success} for {config.stop_patience} "
+        f"consecutive test rounds (from {first} to {int(episodes[i])} training episodes)"
+    )
 
 
 def run(
@@ -125,22 +189,39 @@ def run(
     state as an uninterrupted one."""
     config = config.resolve()
     os.makedirs(out_dir, exist_ok=True)
-    _check_same_run(out_dir, config)
+    ckpt = Checkpointer(os.path.join(out_dir, "checkpoints"))
+    start = ckpt.latest_epoch() or 0
+    config = pin_start(config, out_dir, resuming=start > 0)
+    try:
+        # Nothing has run yet (no checkpoint): what is fixed at the start is decided anew.
+        _check_same_run(out_dir, config, ignore=set() if start else {"per_beta_updates"})
+    except ValueError:
+        ckpt.close()
+        raise
     with open(os.path.join(out_dir, "config.json"), "w") as f:
         json.dump(config.to_dict(), f, indent=2)
     metrics_path = os.path.join(out_dir, "metrics.jsonl")
     trainer = make_train(config).trainer
-    ckpt = Checkpointer(os.path.join(out_dir, "checkpoints"))
 
-    state = trainer.init_seeds()
-    start = ckpt.latest_epoch() or 0
     if start:
-        state = ckpt.restore(start, state)
+        saved = ckpt.buffer_capacity(start)
+        if saved > trainer.local_capacity:  # epochs lowered since: keep the allocation
+            trainer = Trainer(config, trainer.env, capacity=saved)
+        # epochs raised since: the buffer was allocated for fewer; grow it (exact)
+        state = trainer.grow(_restore(trainer, ckpt, start))
+    else:
+        state = trainer.init_seeds()
     history = _read_history(metrics_path, start)
+    stopped = stop_reason(history, config)
+    if stopped and "stopped" not in history[-1]:
+        history[-1]["stopped"] = stopped
     _write_history(metrics_path, history)
 
-    chunks = _chunk_sizes(config.n_cycles, max(1, min(chunk_cycles, config.n_cycles)))
-    cycle_fns = {n: jax.jit(jax.vmap(lambda s, n=n: trainer.cycles(s, n))) for n in set(chunks)}
+    plan = epoch_plan(
+        config.n_cycles, config.test_every, max(1, min(chunk_cycles, config.test_every))
+    )
+    sizes = {n for chunks in plan for n in chunks}
+    cycle_fns = {n: jax.jit(jax.vmap(lambda s, n=n: trainer.cycles(s, n))) for n in sizes}
     test_fn = jax.jit(jax.vmap(trainer.test))
     end_fn = jax.jit(jax.vmap(trainer.end_epoch))
     crash_after = int(os.environ.get(CRASH_ENV, "0"))
@@ -154,27 +235,33 @@ def run(
         desc=f"{config.env} {config.method} x{config.seeds}",
         dynamic_ncols=True,
     )
-    for _ in range(start, config.epochs):
+    for _ in range(start, config.epochs if not stopped else start):
         t0 = time.perf_counter()
-        parts = []
-        for n in chunks:
-            state, m = cycle_fns[n](state)
-            parts.append(m)
-            jax.block_until_ready(m)
-            bar.update(n)
-            chunks_done += 1
-            if crash_after and chunks_done >= crash_after:
-                os._exit(3)  # simulated crash: no cleanup, nothing flushed
+        parts, tests = [], []
+        for chunks in plan:  # one test round after each group of chunks
+            for n in chunks:
+                state, m = cycle_fns[n](state)
+                parts.append(m)
+                jax.block_until_ready(m)
+                bar.update(n)
+                chunks_done += 1
+                if crash_after and chunks_done >= crash_after:
+                    os._exit(3)  # simulated crash: no cleanup, nothing flushed
+            state, test = test_fn(state)
+            tests.append(test)
         cycles = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=1), *parts)
-        state, test = test_fn(state)
-        state, metrics = end_fn(state, cycles, test)
+        tests = jax.tree.map(lambda *xs: jnp.stack(xs, axis=1), *tests)  # [seed, round]
+        state, metrics = end_fn(state, cycles, tests)
         metrics = jax.tree.map(np.asarray, metrics)
         row = epoch_row(metrics, time.perf_counter() - t0, config.seeds)
-        # env steps of this epoch, all seeds, per second of wall time
+        # env steps of this epoch's training episodes, all seeds, per second of wall time
         row["env_steps_per_s"] = (
             config.seeds * config.episodes_per_epoch * trainer.horizon / row["wall_time_s"]
         )
         history.append(row)
+        stopped = stop_reason(history, config)
+        if stopped:
+            row["stopped"] = stopped
         with open(metrics_path, "a") as f:  # metrics first, then the checkpoint (see _read_history)
             f.write(json.dumps(row) + "\n")
         ckpt.save(row["epoch"], state)
@@ -182,6 +269,8 @@ def run(
             test_success=f"{row['test_success_mean']:.2f}",
             steps_s=f"{row['env_steps_per_s']:,.0f}",
         )
+        if stopped:
+            break
     bar.close()
     ckpt.close()
 
@@ -198,5 +287,8 @@ def run(
         print(
             f"{config.env} {config.method} seeds={config.seeds}: epoch {last['epoch']}, "
             f"test success {last['test_success_mean']:.3f} ({out_dir})"
+            + (f"; stopped: {stopped}" if stopped else "")
         )
-    return RunResult(out_dir=out_dir, config=config, history=history, policies=policies)
+    return RunResult(
+        out_dir=out_dir, config=config, history=history, policies=policies, stopped=stopped
+    )

@@ -76,7 +76,9 @@ class Trainer:
     """The pieces of a run. `make_train(config)` returns `trainer.train`; `init` and
     `epoch` are also exposed (jittable) for loops that checkpoint between epochs."""
 
-    def __init__(self, config: TrainConfig, env: Any | None = None):
+    def __init__(self, config: TrainConfig, env: Any | None = None, capacity: int | None = None):
+        """`capacity`: episode slots per worker to allocate instead of `allocated_episodes`
+        (restoring a checkpoint written with another allocation)."""
         cfg = config.resolve()
         self.config = cfg
         self.env = env if env is not None else envs.make(cfg.env)
@@ -91,10 +93,18 @@ class Trainer:
         self.local_envs = cfg.n_envs // self.n_workers
         self.local_batch = cfg.batch_size // self.n_workers
         self.local_test = cfg.n_test_episodes // self.n_workers
-        self.local_capacity = max(1, cfg.buffer_size // self.horizon // self.n_workers)
-        if self.local_capacity < self.local_envs:
+        # Episode slots per worker when full (buffer_size), and what is allocated.
+        self.max_capacity = max(1, cfg.buffer_size // self.horizon // self.n_workers)
+        if self.max_capacity < self.local_envs:
             raise ValueError("buffer_size too small for one cycle of episodes per worker")
-        self.obs_goal_size = env.observation_size + env.goal_size
+        if capacity is None:
+            capacity = self.allocated_episodes(cfg.epochs)
+        if not self.local_envs <= capacity <= self.max_capacity:
+            raise ValueError(
+                f"capacity must be in [{self.local_envs}, {self.max_capacity}] episodes, got {capacity}"
+            )
+        self.local_capacity = capacity
+        self.obs_goal_size = env.observation_dim + env.goal_size
         self.learner = DDPG(
             self.obs_goal_size,
             env.action_size,
@@ -106,13 +116,14 @@ class Trainer:
             action_l2=cfg.action_l2,
             noise_eps=cfg.noise_eps,
             random_eps=cfg.random_eps,
+            clip_upper=cfg.clip_return_upper,
         )
         self.sicm = (
             SICM(self.obs_goal_size, env.action_size, cfg.eta, cfg.forward_hidden, cfg.forward_lr)
             if cfg.icm
             else None
         )
-        self.total_updates = cfg.epochs * cfg.n_cycles * cfg.n_batches
+        self.beta_updates = cfg.beta_updates  # PER's anneal horizon, fixed at run start
         axis = AXIS if self.n_workers > 1 else None
         self._axis = axis
         if self.n_workers > 1:
@@ -165,7 +176,7 @@ class Trainer:
         env, c = self.env, self.config
         k_learner, k_icm, k_run = jax.random.split(key, 3)
         buf = buffer_lib.init(
-            self.local_capacity, self.horizon, env.observation_size, env.goal_size, env.action_size
+            self.local_capacity, self.horizon, env.observation_dim, env.goal_size, env.action_size
         )
         tree = per.init(self.local_capacity * self.horizon) if c.per else None
         stack = lambda x: jax.tree.map(
@@ -175,7 +186,7 @@ class Trainer:
         return TrainState(
             learner=self.learner.init(k_learner),
             icm=self.sicm.init(k_icm) if self.sicm else None,
-            obs_norm=norm.init(env.observation_size),
+            obs_norm=norm.init(env.observation_dim),
             goal_norm=norm.init(env.goal_size),
             buffer=stack(buf),
             tree=stack(tree),
@@ -191,23 +202,21 @@ class Trainer:
     def _cycle_local(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
         c, env = self.config, self.env
         key, k_cycle = jax.random.split(state.key)
-        k_roll, k_norm, k_upd = jax.random.split(self._worker_key(k_cycle), 3)
+        k_roll, k_norm, k_upd, k_buf = jax.random.split(self._worker_key(k_cycle), 4)
 
         def explore(obs, k):
             x = self.obs_goal(state, obs["observation"], obs["desired_goal"])
             return self.learner.explore(state.learner, x, k)
 
         episodes, info = run_episodes(env, explore, k_roll, self.local_envs)
-        buf, slots = buffer_lib.add(state.buffer, episodes)
+        buf, slots = buffer_lib.add(state.buffer, episodes, k_buf)
         tree = state.tree
         if c.per:
             new = (slots[:, None] * self.horizon + jnp.arange(self.horizon)[None]).reshape(-1)
             tree = per.set_max(tree, new, c.per_alpha)
 
         # Normaliser: all new transitions, HER-relabelled, as the original code does.
-        fresh = buffer_lib.Buffer(
-            data=episodes, ptr=jnp.zeros((), jnp.int32), size=jnp.asarray(self.local_envs)
-        )
+        fresh = buffer_lib.Buffer(data=episodes, size=jnp.asarray(self.local_envs))
         sample = her.sample(
             fresh, k_norm, self.local_envs * self.horizon, c.future_p, env.compute_reward
         )
@@ -229,9 +238,8 @@ class Trainer:
                 idx, prob = per.sample(tree, k_idx, self.local_batch)
                 ep, t = idx // self.horizon, idx % self.horizon
                 n_items = buf.size * self.horizon
-                weight = per.importance_weights(
-                    prob, n_items, per.beta_schedule(n, self.total_updates, c.per_beta0)
-                )
+                beta = per.beta_schedule(n, self.beta_updates, c.per_beta0)
+                weight = per.importance_weights(prob, n_items, beta)
             else:
                 ep, t = her.uniform_indices(buf, k_idx, self.local_batch)
                 weight = jnp.ones(self.local_batch)
@@ -240,6 +248,8 @@ class Trainer:
             x_next = self.obs_goal(state, b["next_obs"], b["goal"])
             reward = b["reward"]
             metrics = {"extrinsic_reward": jnp.mean(reward)}
+            if c.per:
+                metrics["per_beta"] = beta
             if self.sicm is not None:
                 r_i = self.sicm.intrinsic_reward(icm.params, x, b["action"], x_next)
                 icm, m_icm = self.sicm.update(icm, x, b["action"], x_next, self._axis)
@@ -308,7 +318,11 @@ class Trainer:
         nans = jnp.sum(info["nan_resets"])
         if self._axis is not None:
             success, nans = jax.lax.pmean(success, self._axis), jax.lax.psum(nans, self._axis)
-        return state.replace(key=key), {"test_success": success, "test_nan_resets": nans}
+        return state.replace(key=key), {
+            "test_success": success,
+            "test_nan_resets": nans,
+            "episodes": state.episodes,  # training episodes so far
+        }
 
     # ---------------------------------------------------------------- epoch
     def cycles(self, state: TrainState, n: int) -> tuple[TrainState, dict[str, jax.Array]]:
@@ -316,17 +330,25 @@ class Trainer:
         return jax.lax.scan(lambda s, _: self._cycle(s), state, None, length=n)
 
     def test(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
-        """Deterministic test episodes (success = is_success at the last step)."""
+        """One test round: n_test_episodes deterministic episodes (success = is_success at
+        the last step), and the training episodes run so far."""
         return self._test(state)
 
     def end_epoch(
-        self, state: TrainState, cycles: dict[str, jax.Array], test: dict[str, jax.Array]
+        self, state: TrainState, cycles: dict[str, jax.Array], tests: dict[str, jax.Array]
     ) -> tuple[TrainState, dict[str, jax.Array]]:
-        """Count the epoch and reduce the cycles' metrics (means; sums for NaN counts)."""
+        """Count the epoch and reduce the cycles' metrics (means; sums for NaN counts).
+
+        `tests` holds the epoch's test rounds stacked on the last axis; `test_success` is
+        the last one's (at the epoch's end), `round_test_success` / `round_episodes` all
+        of them, with the training episodes run before each."""
         metrics = {k: jnp.mean(v, axis=-1) for k, v in cycles.items()}
         metrics["env_nan_resets"] = jnp.sum(cycles["env_nan_resets"], axis=-1)
         metrics["nan_updates"] = jnp.sum(cycles["nan_updates"], axis=-1)
-        metrics.update(test)
+        metrics["test_success"] = tests["test_success"][..., -1]
+        metrics["test_nan_resets"] = jnp.sum(tests["test_nan_resets"], axis=-1)
+        metrics["round_test_success"] = tests["test_success"]
+        metrics["round_episodes"] = tests["episodes"]
         state = state.replace(epoch=state.epoch + 1)
         metrics.update(
             epoch=state.epoch, episodes=state.episodes, env_steps=state.episodes * self.horizon
@@ -334,10 +356,44 @@ class Trainer:
         return state, metrics
 
     def epoch(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
-        """n_cycles training cycles, then the deterministic test episodes."""
-        state, cycles = self.cycles(state, self.config.n_cycles)
-        state, test = self.test(state)
-        return self.end_epoch(state, cycles, test)
+        """n_cycles training cycles with a test round after every test_every of them."""
+        c = self.config
+
+        def segment(s, _):
+            s, cycles = self.cycles(s, c.test_every)
+            s, test = self.test(s)
+            return s, (cycles, test)
+
+        state, (cycles, tests) = jax.lax.scan(segment, state, None, length=c.test_rounds_per_epoch)
+        cycles = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), cycles)
+        tests = jax.tree.map(lambda x: jnp.moveaxis(x, 0, -1), tests)
+        return self.end_epoch(state, cycles, tests)
+
+    def allocated_episodes(self, epochs: int) -> int:
+        """Episode slots per worker to allocate for a run of `epochs`: the capacity
+        (buffer_size), or all the run will ever insert if that is fewer. A buffer that
+        never fills behaves exactly like a larger one, and this keeps memory and
+        checkpoints proportional to the run (see `grow`)."""
+        c = self.config
+        return min(self.max_capacity, epochs * c.n_cycles * self.local_envs)
+
+    def grow(self, state: TrainState) -> TrainState:
+        """A (seeds-stacked) state with a smaller, never-overflowed buffer, re-allocated
+        to this trainer's capacity: what a run extended to more epochs resumes from.
+        Exact: the buffer's slots beyond its size are never read, and the sum-tree is
+        rebuilt bit-for-bit (per.grow)."""
+        old = state.buffer.capacity
+        if old == self.local_capacity:
+            return state
+        if old > self.local_capacity:
+            raise ValueError(f"cannot shrink a buffer of {old} episodes to {self.local_capacity}")
+        # old < local_capacity <= max_capacity: it was allocated for fewer epochs than
+        # it would take to fill, so it has never overflowed.
+        buffer = buffer_lib.grow(state.buffer, self.local_capacity)
+        tree = state.tree
+        if tree is not None:
+            tree = per.grow(tree, self.local_capacity * self.horizon)
+        return self.place(state.replace(buffer=buffer, tree=tree), seed_axis=True)
 
     def place(self, state: TrainState, seed_axis: bool = False) -> TrainState:
         """Put a state where `epoch` expects it (per-worker parts split over devices),

@@ -21,9 +21,12 @@ CI_ARGS = [
     "epochs=3",
     "method=ddpg_her_per_sicm",
     "buffer_size=20000",
+    "n_cycles=6",
+    "test_every=3",  # 2 test rounds per epoch, each after chunks of 2 + 1 cycles
     "chunk_cycles=2",
     "quiet=true",
 ]
+CYCLES, ENVS, BATCHES, EPOCHS = 6, 4, 10, 3  # as in CI_ARGS and the ci schedule
 
 
 def cli(*args: str, env: dict | None = None, timeout: int = 900) -> subprocess.CompletedProcess:
@@ -79,6 +82,10 @@ def test_parse_overrides_and_aliases():
         (["seeds=two"], "seeds must be an integer"),
         (["push"], "expected key=value"),
         (["hidden=5"], "list of integers"),
+        (["test_every=7"], "must divide n_cycles=50"),
+        (["clip_return_upper=-1"], "clip_return_upper must be in"),
+        (["stop_at_sucess=1.0"], "did you mean stop_at_success"),
+        (["stop_at_success=2"], r"stop_at_success must be in \(0, 1\]"),
     ],
 )
 def test_bad_arguments_name_the_valid_choices(args, needle):
@@ -91,7 +98,22 @@ def test_cli_exits_2_with_message_and_help_lists_options():
     assert bad.returncode == 2 and "eta must be >= 0" in bad.stderr
     help_ = cli("--help")
     assert help_.returncode == 0
-    for key in ("env", "method", "seeds", "epochs", "eta", "out_dir", "quiet", "n_workers"):
+    for key in (
+        "env",
+        "method",
+        "seeds",
+        "epochs",
+        "eta",
+        "out_dir",
+        "quiet",
+        "n_workers",
+        "test_every",
+        "buffer_size",
+        "clip_return_upper",
+        "per_beta_updates",
+        "stop_at_success",
+        "stop_patience",
+    ):
         assert f"\n  {key} " in help_.stdout
 
 
@@ -101,6 +123,15 @@ def finished_run(tmp_path_factory):
     res = cli(*CI_ARGS, f"out_dir={out}")
     assert res.returncode == 0, res.stderr[-3000:]
     return out
+
+
+def _beta_means(epochs: int) -> np.ndarray:
+    """Mean PER beta per epoch, written out: beta(n) = 0.4 + 0.6 min(n / H, 1) at update n,
+    H = the updates of the run as planned at its start (3 epochs)."""
+    per_epoch = CYCLES * BATCHES
+    n = np.arange(epochs * per_epoch)
+    beta = 0.4 + 0.6 * np.minimum(n / (EPOCHS * per_epoch), 1.0)
+    return beta.reshape(epochs, per_epoch).mean(axis=1)
 
 
 def _rows(out):
@@ -126,10 +157,17 @@ def test_run_writes_config_metrics_checkpoints_and_policy(finished_run):
         "env_steps_per_s",
     ):
         assert key in rows[-1], key
-    assert rows[-1]["episodes"] == 3 * 5 * 4 and rows[-1]["env_steps"] == 3 * 5 * 4 * 50
+    per_epoch = CYCLES * ENVS
+    assert rows[-1]["episodes"] == EPOCHS * per_epoch and rows[-1]["env_steps"] == 3 * 24 * 50
+    # a test round every 3 cycles (12 episodes); the epoch's test_success is its last
+    assert [[t["episodes"] for t in r["tests"]] for r in rows] == [[12, 24], [36, 48], [60, 72]]
+    assert all(r["test_success"] == r["tests"][-1]["test_success"] for r in rows)
     with open(os.path.join(finished_run, "config.json")) as f:
         cfg = json.load(f)
     assert cfg["env"] == "reach" and cfg["eta"] == 0.05 and cfg["gamma"] == pytest.approx(0.98)
+    # PER's beta horizon, pinned at the start: the run's 3 x 6 x 10 updates
+    assert cfg["per_beta_updates"] == EPOCHS * CYCLES * BATCHES
+    np.testing.assert_allclose([r["per_beta"][0] for r in rows], _beta_means(3), rtol=1e-5)
     assert sorted(os.listdir(os.path.join(finished_run, "checkpoints"))) == ["2", "3"]
     assert os.path.exists(os.path.join(finished_run, "policy_seed0.npz"))
 
@@ -137,8 +175,8 @@ def test_run_writes_config_metrics_checkpoints_and_policy(finished_run):
 def test_crash_mid_epoch_then_resume_equals_uninterrupted(finished_run, tmp_path):
     out = str(tmp_path / "crashed")
     crashed = cli(
-        *CI_ARGS, f"out_dir={out}", env={"SICM_CRASH_AFTER_CHUNKS": "4"}
-    )  # inside epoch 2
+        *CI_ARGS, f"out_dir={out}", env={"SICM_CRASH_AFTER_CHUNKS": "6"}
+    )  # 4 chunks per epoch: inside epoch 2, before its second test round
     assert crashed.returncode == 3
     assert [r["epoch"] for r in _rows(out)] == [1]
     resumed = cli(*CI_ARGS, f"out_dir={out}")
@@ -168,6 +206,24 @@ def test_half_written_checkpoint_is_ignored(finished_run, tmp_path):
     rows = _rows(out)
     assert [r["epoch"] for r in rows] == [1, 2, 3, 4] and rows[-1]["test_success"] != [-1.0]
     assert "4" in os.listdir(os.path.join(out, "checkpoints"))
+    # Extending keeps the already-run epochs and the beta schedule fixed at the start
+    # (3 epochs of updates: the same as a run started with epochs=3, so beta is 1 in epoch
+    # 4); the replay buffer, allocated for the 3 x 24 episodes, has grown to 4 x 24.
+    strip = lambda r: {k: v for k, v in r.items() if k not in ("wall_time_s", "env_steps_per_s")}  # noqa: E731
+    assert [strip(r) for r in rows[:3]] == [strip(r) for r in _rows(finished_run)]
+    with open(os.path.join(out, "config.json")) as f:
+        cfg = json.load(f)
+    assert cfg["epochs"] == 4 and cfg["per_beta_updates"] == EPOCHS * CYCLES * BATCHES
+    np.testing.assert_allclose([r["per_beta"][0] for r in rows], _beta_means(4), rtol=1e-5)
+    assert rows[-1]["per_beta"] == [1.0]
+    from sicm_jax.checkpoint import Checkpointer
+
+    ckpt = Checkpointer(os.path.join(out, "checkpoints"))
+    try:
+        assert ckpt.buffer_capacity(3) == 3 * CYCLES * ENVS
+        assert ckpt.buffer_capacity(4) == 4 * CYCLES * ENVS
+    finally:
+        ckpt.close()
 
 
 def test_changed_config_in_same_out_dir_is_refused(finished_run):
@@ -177,3 +233,58 @@ def test_changed_config_in_same_out_dir_is_refused(finished_run):
         f"out_dir={finished_run}",
     )
     assert res.returncode == 2 and "different config" in res.stderr and "method" in res.stderr
+
+
+def test_stop_at_success_ends_a_valid_resumable_run(finished_run, tmp_path):
+    """A threshold chosen from the uninterrupted run's own test rounds: the stopped run
+    must end at the epoch in which the rule first holds (found here by brute force),
+    identical up to there, say why in its log, and continue exactly once the stop is
+    lifted."""
+    whole = _rows(finished_run)
+    rounds = [(r["epoch"], float(np.mean(t["test_success"]))) for r in whole for t in r["tests"]]
+
+    def fires(threshold, patience=2):
+        held = 0
+        for epoch, s in rounds:
+            held = held + 1 if s >= threshold else 0
+            if held >= patience:
+                return epoch
+        return None
+
+    # (threshold, patience) pairs that stop the run before its last epoch; patience 2
+    # (table1.py's) preferred, 1 when the short CI run only learns late.
+    choices = [
+        (t, k)
+        for k in (2, 1)
+        for t in sorted({s for _, s in rounds if s > 0})
+        if fires(t, k) in (1, 2)
+    ]
+    assert choices, f"no threshold stops the run before its last epoch: {rounds}"
+    threshold, patience = max(choices, key=lambda c: (c[1], fires(*c), c[0]))
+    stop_epoch = fires(threshold, patience)
+    out = str(tmp_path / "stopped")
+    args = [
+        *CI_ARGS,
+        f"out_dir={out}",
+        f"stop_at_success={threshold}",
+        f"stop_patience={patience}",
+    ]
+    res = cli(*args)
+    assert res.returncode == 0, res.stderr[-3000:]
+    rows = _rows(out)
+    assert [r["epoch"] for r in rows] == list(range(1, stop_epoch + 1))
+    assert "stopped" in rows[-1] and f">= {threshold}" in rows[-1]["stopped"]
+    assert not any("stopped" in r for r in rows[:-1])
+    strip = lambda r: {  # noqa: E731
+        k: v for k, v in r.items() if k not in ("wall_time_s", "env_steps_per_s", "stopped")
+    }
+    assert [strip(r) for r in rows] == [strip(r) for r in whole[:stop_epoch]]
+    assert str(stop_epoch) in os.listdir(os.path.join(out, "checkpoints"))
+    assert os.path.exists(os.path.join(out, "policy_seed0.npz"))
+    # the same command again: already stopped, nothing more runs
+    again = cli(*args)
+    assert again.returncode == 0 and _rows(out) == rows
+    # lifting the stop resumes it: the rest equals the uninterrupted run
+    cont = cli(*CI_ARGS, f"out_dir={out}")
+    assert cont.returncode == 0, cont.stderr[-3000:]
+    assert [strip(r) for r in _rows(out)] == [strip(r) for r in whole]

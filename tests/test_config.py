@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from sicm_jax.config import METHODS, TrainConfig, preset
@@ -24,20 +25,61 @@ def test_paper_schedule_and_per_env_values():
     assert push.env == "push"
 
 
+def test_paper_schedule_tests_and_stores_as_the_original_workers():
+    # original HER code, per MPI worker: n_test_rollouts=10 of rollout_batch_size=2 envs,
+    # buffer_size=1e6 transitions; the paper ran 4 workers
+    workers, test_rollouts, envs_per_worker, buffer_per_worker = 4, 10, 2, 1_000_000
+    cfg = preset("ddpg_her_sicm", "push")
+    assert cfg.n_test_episodes == workers * test_rollouts * envs_per_worker == 80
+    assert cfg.buffer_size == workers * buffer_per_worker
+    assert cfg.test_every == cfg.n_cycles and cfg.test_rounds_per_epoch == 1  # once per epoch
+    assert preset("ddpg_her_sicm", "push", test_every=10).test_rounds_per_epoch == 5
+    assert cfg.clip_return_upper == 0.0 and cfg.stop_at_success is None
+    # the beta horizon is not resolved (the runner pins it at a run's start) ...
+    assert cfg.per_beta_updates is None
+    assert cfg.beta_updates == 200 * 50 * 40
+    assert preset("ddpg_her_per", "push", per_beta_updates=7).beta_updates == 7
+
+
+def test_replay_allocation_is_what_the_run_can_insert():
+    from sicm_jax.train import Trainer
+
+    T = 50
+    # Push at the paper schedule: 200 epochs x 400 episodes fill the 4e6 exactly
+    full = Trainer(preset("ddpg_her_sicm", "push"))
+    assert full.max_capacity == full.local_capacity == 4_000_000 // T
+    # a 10-epoch run never inserts more than 10 x 400 episodes: allocate those
+    short = Trainer(preset("ddpg_her_sicm", "push", epochs=10, clip_return_upper=40.0))
+    assert short.max_capacity == 4_000_000 // T and short.local_capacity == 10 * 400
+    assert short.allocated_episodes(300) == 4_000_000 // T  # capped by buffer_size
+    assert short.learner.clip_upper == 40.0 and full.learner.clip_upper == 0.0
+    with pytest.raises(ValueError, match="capacity must be in"):
+        Trainer(preset("ddpg_her_sicm", "push", epochs=10), capacity=4)
+
+
 @pytest.mark.parametrize(
-    "bad",
+    "bad,needle",
     [
-        dict(env="slide"),
-        dict(method="td3"),
-        dict(eta=-0.1),
-        dict(epochs=0),
-        dict(seeds=0),
-        dict(n_envs=3, n_workers=2),
-        dict(gamma=1.0),
+        (dict(env="slide"), "reach"),
+        (dict(method="td3"), "valid"),
+        (dict(eta=-0.1), "eta"),
+        (dict(epochs=0), "epochs"),
+        (dict(seeds=0), "seeds"),
+        (dict(n_envs=3, n_workers=2), "n_workers"),
+        (dict(gamma=1.0), "gamma"),
+        (dict(test_every=7), r"valid: 1, 2, 5, 10, 25, 50"),
+        (dict(test_every=0), "test_every must be a positive integer"),
+        (dict(clip_return_upper=-1.0), r"clip_return_upper must be in \[0, inf\]"),
+        (dict(clip_return_upper=float("nan")), "clip_return_upper"),
+        (dict(stop_at_success=0.0), r"stop_at_success must be in \(0, 1\]"),
+        (dict(stop_at_success=1.5), "stop_at_success"),
+        (dict(stop_patience=0), "stop_patience must be a positive integer"),
+        (dict(per_beta_updates=0), "per_beta_updates must be a positive integer"),
+        (dict(buffer_size=100), "buffer_size=100 must hold"),
     ],
 )
-def test_bad_values_fail_with_a_message(bad):
-    with pytest.raises(ValueError):
+def test_bad_values_fail_with_a_message(bad, needle):
+    with pytest.raises(ValueError, match=needle):
         TrainConfig(**bad).resolve()
 
 
@@ -75,3 +117,80 @@ def test_compute_seconds_ignores_slow_outlier_epochs():
     assert out["per_epoch_s"] == 200.0
     assert out["total_s"] == sum(r["wall_time_s"] for r in rows)
     assert 200.0 <= out["median_epoch_s"] <= 260.0
+
+
+def _rows_with_rounds():
+    """3 epochs of 2 seeds with 2 test rounds each (200 episodes apart)."""
+    success = [[0.0, 0.2], [0.4, 0.6], [1.0, 0.8], [1.0, 1.0], [0.9, 1.0], [1.0, 1.0]]
+    rows = []
+    for e in range(3):
+        tests = [
+            {"episodes": 400 * e + 200 * (i + 1), "test_success": success[2 * e + i]}
+            for i in range(2)
+        ]
+        rows.append(
+            {
+                "epoch": e + 1,
+                "episodes": 400 * (e + 1),
+                "test_success": tests[-1]["test_success"],
+                "tests": tests,
+            }
+        )
+    return rows, success
+
+
+def test_test_rounds_crossings_and_the_stop_rule():
+    from sicm_jax.experiments import (
+        episodes_to_threshold,
+        held_threshold,
+        seed_crossings,
+        test_rounds,
+    )
+
+    rows, success = _rows_with_rounds()
+    episodes, got = test_rounds(rows)
+    np.testing.assert_array_equal(episodes, [200, 400, 600, 800, 1000, 1200])
+    np.testing.assert_array_equal(got, success)
+    mean = np.mean(success, axis=1)  # 0.1 0.5 0.9 1.0 0.95 1.0
+    # brute force: first round whose mean reaches the threshold / holds it k rounds
+    for thr in (0.5, 0.9, 0.95, 1.0):
+        first = next(i for i, m in enumerate(mean) if m >= thr)
+        assert episodes_to_threshold(rows, thr) == episodes[first]
+        for k in (1, 2, 3):
+            ends = [i for i in range(k - 1, 6) if all(mean[i - k + 1 : i + 1] >= thr)]
+            assert held_threshold(rows, thr, k) == (ends[0] if ends else None), (thr, k)
+    assert seed_crossings(rows, 1.0) == [600, 800]
+    assert seed_crossings(rows, 0.5) == [600, 400]  # seed 0 at round 3, seed 1 at round 2
+    # the interpolated crossing sits between two consecutive rounds
+    x = episodes_to_threshold(rows, 0.7, interpolate=True)
+    assert x == 400 + (0.7 - 0.5) / (0.9 - 0.5) * 200
+
+
+def test_rows_without_test_rounds_are_one_round_per_epoch():
+    from sicm_jax.experiments import test_rounds
+
+    rows, _ = _rows_with_rounds()
+    old = [{k: v for k, v in r.items() if k != "tests"} for r in rows]
+    episodes, success = test_rounds(old)
+    np.testing.assert_array_equal(episodes, [400, 800, 1200])
+    np.testing.assert_array_equal(success, [r["test_success"] for r in rows])
+
+
+def test_table1_per_seed_summary_is_the_median_with_misses_counted_last():
+    import importlib.util
+    import os
+
+    path = os.path.join(os.path.dirname(os.path.dirname(__file__)), "benchmarks", "table1.py")
+    spec = importlib.util.spec_from_file_location("table1_bench", path)
+    table1 = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(table1)
+    for crossings in ([800, None, 400, 1200, None], [400, None], [400, 800], [None], [1600]):
+        got = table1.seed_summary(crossings)
+        # a seed that never crossed is later than every crossing: +inf for numpy's median
+        want = float(np.median([np.inf if c is None else c for c in crossings]))
+        assert got["median"] == (None if np.isinf(want) else want), crossings
+        reached = [c for c in crossings if c is not None]
+        assert got["seeds_reached"] == len(reached) and got["seeds"] == len(crossings)
+        assert (got["min"], got["max"]) == (
+            (min(reached), max(reached)) if reached else (None, None)
+        )

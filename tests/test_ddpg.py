@@ -6,6 +6,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from sicm_jax.ddpg import DDPG
 
@@ -114,6 +115,32 @@ def test_target_is_clipped_to_the_return_range():
             ddpg.target_q(s.replace(target_critic=scale), {**b, "reward": b["reward"] + 1.0})
         )
         assert y.max() <= 0.0 and y.min() >= -50.0
+
+
+def test_upper_return_clip_is_configurable():
+    """target = clip(r + gamma Q'(s', pi'(s')), -1/(1-gamma), clip_upper), written out with
+    the hand-made networks above; 0 (the original's clip_pos_returns) cuts a positive
+    intrinsic bonus wherever the extrinsic reward is 0, eta/(1-gamma) and inf keep it."""
+    b = _batch()
+    rng = np.random.default_rng(3)
+    bonus = jnp.asarray(rng.uniform(0.0, 0.8, b["reward"].shape), jnp.float32)  # S-ICM r_i
+    batch = {**b, "reward": b["reward"] + bonus}
+    for upper in (0.0, 0.8 / (1 - GAMMA), np.inf):
+        ddpg = DDPG(X, A, hidden=H, gamma=GAMMA, clip_upper=upper)
+        s = ddpg.init(jax.random.PRNGKey(0))
+        # a target critic scaled so that r + gamma Q' spans both clips
+        s = s.replace(target_critic=jax.tree.map(lambda x: x * 3.0, s.target_critic))
+        raw = np.asarray(batch["reward"]) + GAMMA * np.asarray(
+            critic(s.target_critic, b["next_obs"], actor(s.target_actor, b["next_obs"]))
+        )
+        got = np.asarray(jax.jit(ddpg.target_q)(s, batch))
+        np.testing.assert_allclose(got, np.clip(raw, -1 / (1 - GAMMA), upper), rtol=1e-5, atol=1e-6)
+        if upper == 0.0:
+            assert got.max() <= 0.0
+        else:
+            assert got.max() > 0.0  # the bonus survives where the extrinsic reward is 0
+    with pytest.raises(ValueError, match="clip_upper"):
+        DDPG(X, A, hidden=H, clip_upper=-1.0)
 
 
 def test_non_finite_batch_is_skipped_and_counted():

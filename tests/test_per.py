@@ -39,6 +39,8 @@ class BruteForce:
     def update(self, idx, priority):
         idx = np.asarray(idx)
         priority = np.asarray(priority, np.float64)
+        ok = np.isfinite(priority)  # a NaN/inf priority is skipped: the leaf keeps its value
+        idx, priority = idx[ok], priority[ok]
         for i in np.unique(idx):  # duplicates in one batch: the largest wins
             p = priority[idx == i].max()
             self.leaves[i] = p**self.alpha if p > 0 else 0.0
@@ -315,3 +317,79 @@ def test_vmap_over_independent_trees():
         bf.update(idx[k], pri[k])
         _assert_matches(jax.tree.map(lambda x, k=k: x[k], batched[0]), bf)
     assert not np.array_equal(np.asarray(batched[1][0]), np.asarray(batched[1][1]))
+
+
+# ---------------------------------------------------------------- non-finite priorities
+
+
+def test_non_finite_priorities_never_enter_the_tree():
+    p, tree, _ = _skewed()
+    bf = BruteForce(tree.capacity, ALPHA)
+    bf.update(np.arange(p.size), p)
+    old_leaves = np.asarray(tree.tree)[tree.capacity :].copy()
+    # a batch with NaN and inf TD errors: alone on a leaf (2, 5: keep their old value),
+    # beside finite duplicates (7: the finite one wins), on a zero-priority leaf (9)
+    idx = np.array([2, 5, 7, 7, 7, 9, 11, 12, 13], np.int32)
+    pri = np.array([np.nan, np.inf, np.nan, 0.2, -np.inf, np.nan, 3.0, 0.5, 1e-3], np.float32)
+    tree = update_j(tree, jnp.asarray(idx), jnp.asarray(pri), ALPHA)
+    bf.update(idx, pri)
+    _assert_matches(tree, bf)  # every node sum, from the leaves directly
+    leaves = np.asarray(tree.tree)[tree.capacity :]
+    assert np.isfinite(np.asarray(tree.tree)).all()
+    np.testing.assert_array_equal(leaves[[2, 5, 9]], old_leaves[[2, 5, 9]])
+    np.testing.assert_allclose(leaves[7], 0.2**ALPHA, rtol=1e-6)
+    assert np.isfinite(float(tree.max_priority))
+
+    # a batch of only non-finite priorities changes nothing at all
+    again = update_j(tree, jnp.asarray(idx[:3]), jnp.asarray(pri[[0, 1, 0]]), ALPHA)
+    np.testing.assert_array_equal(np.asarray(again.tree), np.asarray(tree.tree))
+    assert float(again.max_priority) == float(tree.max_priority)
+
+    # new transitions after the NaN still get a finite, positive priority and are sampled
+    new = np.arange(40, N_ITEMS, dtype=np.int32)  # empty slots so far
+    tree = set_max_j(tree, jnp.asarray(new), ALPHA)
+    bf.update(new, np.full(new.size, bf.max_priority))
+    _assert_matches(tree, bf)
+    np.testing.assert_allclose(
+        np.asarray(tree.tree)[tree.capacity + new], bf.max_priority**ALPHA, rtol=1e-6
+    )
+    keys = jax.random.split(jax.random.PRNGKey(11), 100)
+    idx_s = np.asarray(sample_many(tree, keys, 256)[0]).ravel()
+    frac_new = np.isin(idx_s, new).mean()
+    np.testing.assert_allclose(frac_new, bf.probs()[new].sum(), rtol=0.05)
+    assert frac_new > 0.1
+
+
+# ---------------------------------------------------------------- growing a tree
+
+
+def test_grown_tree_equals_one_allocated_large_from_the_start():
+    rng = np.random.default_rng(12)
+    idx = rng.integers(0, N_ITEMS, size=(5, B)).astype(np.int32)
+    pri = (rng.exponential(1.0, size=(5, B)) + 1e-3).astype(np.float32)
+
+    def fill(tree):
+        tree = set_max_j(tree, jnp.arange(N_ITEMS, dtype=jnp.int32), ALPHA)
+        for i, p in zip(idx, pri):
+            tree = update_j(tree, jnp.asarray(i), jnp.asarray(p), ALPHA)
+        return tree
+
+    small, large = fill(per.init(N_ITEMS)), fill(per.init(200))  # 64 and 256 leaves
+    grown = per.grow(small, 200)
+    assert grown.capacity == large.capacity == 256
+    np.testing.assert_array_equal(np.asarray(grown.tree), np.asarray(large.tree))
+    assert float(grown.max_priority) == float(large.max_priority)
+    for k in range(3):  # sampling and weights are identical too
+        a = sample_j(grown, jax.random.PRNGKey(k), 64)
+        b = sample_j(small, jax.random.PRNGKey(k), 64)
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    # stacked trees (seed, worker axes) grow leaf-set by leaf-set
+    stacked = jax.tree.map(lambda x, y: jnp.stack([x, y])[:, None], small, per.init(N_ITEMS))
+    g = per.grow(stacked, 200)
+    assert g.tree.shape == (2, 1, 512)
+    np.testing.assert_array_equal(np.asarray(g.tree[0, 0]), np.asarray(large.tree))
+    assert not np.asarray(g.tree[1, 0]).any()
+    assert per.grow(small, N_ITEMS) is small
+    with pytest.raises(ValueError, match="shrink"):
+        per.grow(large, N_ITEMS)

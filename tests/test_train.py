@@ -75,12 +75,16 @@ def test_her_solves_reach_on_two_device_workers(reach_run):
 
 
 def test_her_sicm_solves_reach():
-    train = make_train(_config("ddpg_her_sicm"))
+    train = make_train(_config("ddpg_her_sicm", test_every=5))  # 2 test rounds per epoch
     tr = train.trainer
     state = jax.jit(tr.init)(seed_keys(tr.config)[0])
     epoch = jax.jit(tr.epoch)
     success = []
-    for _ in range(EPOCHS):
+    for e in range(EPOCHS):
         state, m = epoch(state)
         success.append(float(m["test_success"]))
+        # a round after every 5 cycles (40 episodes); the epoch reports the last one
+        np.testing.assert_array_equal(m["round_episodes"], [80 * e + 40, 80 * e + 80])
+        assert float(m["round_test_success"][-1]) == success[-1]
+        assert int(m["test_nan_resets"]) == 0
     assert max(success[-2:]) >= 0.9, success
