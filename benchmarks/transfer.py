@@ -25,7 +25,7 @@ import numpy as np
 import report
 
 from envs.reference import make_gym
-from sicm_jax.deploy import Policy, PolicyFormatError
+from sicm_jax.deploy import Policy, PolicyFormatError, run_gymnasium
 
 
 def initial_conditions(env_id: str, episodes: int, seed: int) -> list[dict]:
@@ -33,18 +33,6 @@ def initial_conditions(env_id: str, episodes: int, seed: int) -> list[dict]:
     out = [stock.reset(seed=seed + i)[0] for i in range(episodes)]
     stock.close()
     return out
-
-
-def gymnasium_success(policy: Policy, env_id: str, episodes: int, seed: int) -> np.ndarray:
-    stock = make_gym(env_id)
-    success = []
-    for i in range(episodes):
-        obs, _ = stock.reset(seed=seed + i)
-        for _ in range(50):
-            obs, _, _, _, info = stock.step(policy(obs["observation"], obs["desired_goal"]))
-        success.append(float(info["is_success"]))
-    stock.close()
-    return np.array(success)
 
 
 def mjx_success(policy: Policy, task: str, first: list[dict]) -> np.ndarray:
@@ -86,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
         env_id = envs.gym_id(task)
         first = initial_conditions(env_id, args.episodes, args.seed)
         ours = mjx_success(policy, task, first)
-        theirs = gymnasium_success(policy, env_id, args.episodes, args.seed)
+        theirs = np.array(run_gymnasium(policy, env_id, args.episodes, args.seed)["successes"])
         rows.append(
             {
                 "policy": path,

@@ -76,3 +76,13 @@ def replay_policies(seed: int, n: int) -> list[Callable[[dict, int], np.ndarray]
         return act
 
     return [policy(s) for s in specs]
+
+
+def place_object(env, xy) -> None:
+    """Move a FetchX-v4 env's block to (x, y) at its current height (after `reset`)."""
+    import mujoco
+
+    m, d = env.unwrapped.model, env.unwrapped.data
+    adr = m.jnt_qposadr[m.joint("object0:joint").id]
+    d.qpos[adr : adr + 2] = xy
+    mujoco.mj_forward(m, d)

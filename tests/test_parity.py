@@ -281,7 +281,6 @@ def test_block_pushed_past_the_table_edge_falls_as_in_gymnasium():
     a block whose centre is beyond the table's edge must still fall to the floor, as in
     FetchX-v4, and one just inside the edge must stay."""
     import jax
-    import mujoco
 
     env, p = env_for("push"), programs("push")
     edge_x = 1.3 + 0.25
@@ -299,10 +298,7 @@ def test_block_pushed_past_the_table_edge_falls_as_in_gymnasium():
     theirs = []
     for x, y in xy:
         stock.reset(seed=0)
-        m, d = stock.unwrapped.model, stock.unwrapped.data
-        adr = m.jnt_qposadr[m.joint("object0:joint").id]
-        d.qpos[adr : adr + 2] = (x, y)
-        mujoco.mj_forward(m, d)
+        reference.place_object(stock, (x, y))
         for _ in range(20):
             o = stock.step(np.zeros(4))[0]
         theirs.append(o["achieved_goal"][2])

@@ -8,6 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 from conftest import N_REPLAY, N_SCRIPTED, env_for, keys, programs, stock_for
 
+from envs import reference
+
 TABLE_TOP = 0.4
 FINGER_REACH = 0.0185  # grip site to the fingertips
 
@@ -46,14 +48,9 @@ PRESS = np.array([[0, 0, -1, -1.0]] * 30 + [[0, 0, 1, -1.0]] * 20, np.float32)
 
 def _stock_press_on_block() -> np.ndarray:
     """FetchX-v4 with the block right under the gripper, pressed on, then released."""
-    import mujoco
-
     env = stock_for("pick_and_place")
     obs, _ = env.reset(seed=0)
-    m, d = env.unwrapped.model, env.unwrapped.data
-    adr = m.jnt_qposadr[m.joint("object0:joint").id]
-    d.qpos[adr : adr + 2] = obs["observation"][:2]
-    mujoco.mj_forward(m, d)
+    reference.place_object(env, obs["observation"][:2])
     return np.array([env.step(a)[0]["achieved_goal"][2] for a in PRESS])
 
 
