@@ -86,7 +86,7 @@ class FetchConfig:
     ctrl_dt: float = 0.04
     sim_dt: float = 0.005
     solver_iterations: int = 8
-    ls_iterations: int = 4
+    ls_iterations: int = 2
     # Mocap targets (in grip-site coordinates) are kept inside the box the real arm can
     # reach; see envs/README.md.
     workspace_low: Vec3 = (0.65, -0.25, 0.38)

@@ -23,6 +23,10 @@
         <geom name="robot0:r_gripper_finger_link" type="box" pos="0 -0.008 0" size="0.0385 0.007 0.0135"
               contype="0" conaffinity="0" condim="4" friction="1 0.05 0.01" margin="0.001"
               solimp="0.99 0.99 0.01" solref="0.01 1" rgba="0.356 0.361 0.376 1" mass="0"/>
+        <!-- Fingertip: the finger-table contact point (envs/README.md, "fingertips").
+             The gripper only translates, so one point at the finger's bottom face gives
+             the same force as the box's four corner contacts, at a quarter of the rows. -->
+        <geom name="robot0:r_fingertip" type="sphere" pos="0.0375 -0.008 0" size="0.001" contype="0" conaffinity="0" mass="0" rgba="0 0 0 0"/>
       </body>
       <body name="robot0:l_gripper_finger_link" pos="0 -0.0159 0" gravcomp="0.5">
         <inertial diaginertia="0.1 0.1 0.1" mass="4" pos="-0.01 0 0"/>
@@ -31,6 +35,7 @@
         <geom name="robot0:l_gripper_finger_link" type="box" pos="0 0.008 0" size="0.0385 0.007 0.0135"
               contype="0" conaffinity="0" condim="4" friction="1 0.05 0.01" margin="0.001"
               solimp="0.99 0.99 0.01" solref="0.01 1" rgba="0.356 0.361 0.376 1" mass="0"/>
+        <geom name="robot0:l_fingertip" type="sphere" pos="0.0375 0.008 0" size="0.001" contype="0" conaffinity="0" mass="0" rgba="0 0 0 0"/>
       </body>
     </body>
   </body>

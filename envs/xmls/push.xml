@@ -1,6 +1,6 @@
 <mujoco model="fetch_push_mjx">
   <compiler angle="radian" coordinate="local"/>
-  <option timestep="0.005" iterations="8" ls_iterations="4" solver="Newton" cone="pyramidal" jacobian="dense" integrator="Euler">
+  <option timestep="0.005" iterations="8" ls_iterations="2" solver="Newton" cone="pyramidal" jacobian="dense" integrator="Euler">
     <flag warmstart="enable"/>
   </option>
   <worldbody>
@@ -28,8 +28,8 @@
     <connect name="mocap_weld" body1="robot0:mocap" body2="robot0:gripper_link" anchor="0 0 0" solimp="0.9 0.95 0.001" solref="-2114 -91.4"/>
   </equality>
   <contact>
-    <pair geom1="robot0:r_gripper_finger_link" geom2="table0" condim="4" friction="1 1 0.05 0.01 0.01" margin="0.001" solref="0.015 1" solimp="0.945 0.97 0.0055 0.5 2"/>
-    <pair geom1="robot0:l_gripper_finger_link" geom2="table0" condim="4" friction="1 1 0.05 0.01 0.01" margin="0.001" solref="0.015 1" solimp="0.945 0.97 0.0055 0.5 2"/>
+    <pair geom1="robot0:r_fingertip" geom2="table0" condim="4" friction="1 1 0.05 0.01 0.01" margin="0.001" solref="-4723.6 -137.46" solimp="0.9857 0.9923 0.0055 0.5 2"/>
+    <pair geom1="robot0:l_fingertip" geom2="table0" condim="4" friction="1 1 0.05 0.01 0.01" margin="0.001" solref="-4723.6 -137.46" solimp="0.9857 0.9923 0.0055 0.5 2"/>
     <pair geom1="object0" geom2="table0_top" condim="3" friction="1 1 0.005 0.0001 0.0001" solref="0.02 1" solimp="0.9 0.95 0.001 0.5 2"/>
     <pair geom1="object0" geom2="floor0" condim="3" friction="1 1 0.005 0.0001 0.0001" solref="0.02 1" solimp="0.9 0.95 0.001 0.5 2"/>
     <pair geom1="robot0:r_gripper_finger_link" geom2="object0" condim="4" friction="1 1 0.05 0.01 0.01" margin="0.001" solref="0.015 1" solimp="0.945 0.97 0.0055 0.5 2"/>
