@@ -5,7 +5,7 @@
     train = make_train(preset("ddpg_her_sicm", env="reach", schedule="small", epochs=5))
     state, metrics = jax.jit(train)(jax.random.PRNGKey(0))
 
-The building blocks import one by one: sicm_jax.buffer, her, per, icm, ddpg,
+The building blocks import one by one: sicm_jax.buffer, her, per, samplers, icm, learners,
 normalizer, networks, rollout, train. Importing the package sets the XLA flags MJX
 needs and loads JAX only when a name below is first used, so `sicm_jax.deploy` works
 with numpy alone.

@@ -16,13 +16,30 @@ from typing import Any
 ETA = {"reach": 0.05, "push": 0.8, "pick_and_place": 0.8}  # paper, Sec. III.B
 PAPER_EPOCHS = {"reach": 25, "push": 200, "pick_and_place": 200}  # paper, Sec. III.B
 
+# Method names: LEARNER[_her][_per][_sicm], for example ddpg_her_sicm (the paper's),
+# td3_her, sac_her_per_sicm. The first word picks the learner (sicm_jax.learners); the
+# suffixes switch HER, PER (with HER, as in the paper) and S-ICM on.
+LEARNER_NAMES = ("ddpg", "td3", "sac")
+_PARTS = [  # the paper's six combinations, in its order
+    ("", dict(her=False, per=False, icm=False)),
+    ("_sicm", dict(her=False, per=False, icm=True)),
+    ("_her", dict(her=True, per=False, icm=False)),
+    ("_her_sicm", dict(her=True, per=False, icm=True)),
+    ("_her_per", dict(her=True, per=True, icm=False)),
+    ("_her_per_sicm", dict(her=True, per=True, icm=True)),
+]
 METHODS: dict[str, dict[str, bool]] = {
-    "ddpg": dict(her=False, per=False, icm=False),
-    "ddpg_sicm": dict(her=False, per=False, icm=True),
-    "ddpg_her": dict(her=True, per=False, icm=False),
-    "ddpg_her_sicm": dict(her=True, per=False, icm=True),
-    "ddpg_her_per": dict(her=True, per=True, icm=False),
-    "ddpg_her_per_sicm": dict(her=True, per=True, icm=True),
+    learner + suffix: parts for learner in LEARNER_NAMES for suffix, parts in _PARTS
+}
+PAPER_METHODS = tuple(f"ddpg{suffix}" for suffix, _ in _PARTS)
+
+# Each learner's own defaults for the knobs they share (None in TrainConfig): DDPG's are
+# the original HER code's (polyak once per cycle); TD3 and SAC average their targets
+# every (delayed) update, as their papers do, and SAC explores with its own policy.
+LEARNER_DEFAULTS: dict[str, dict[str, float]] = {
+    "ddpg": dict(polyak=0.95, action_l2=1.0, noise_eps=0.2, random_eps=0.3),
+    "td3": dict(polyak=0.995, action_l2=1.0, noise_eps=0.2, random_eps=0.3),
+    "sac": dict(polyak=0.995, action_l2=0.0, noise_eps=0.0, random_eps=0.0),
 }
 
 SCHEDULES: dict[str, dict[str, Any]] = {
@@ -81,18 +98,30 @@ class TrainConfig:
     her: bool | None = None
     per: bool | None = None
     icm: bool | None = None
-    # DDPG (original HER code's values).
+    # The learner (DDPG: the original HER code's values; None: LEARNER_DEFAULTS).
     gamma: float | None = None  # None: 1 - 1/T
-    polyak: float = 0.95
+    # Target averaging: DDPG once per cycle; TD3 every policy_delay updates; SAC every update.
+    polyak: float | None = None
     actor_lr: float = 1e-3
     critic_lr: float = 1e-3
-    action_l2: float = 1.0
+    action_l2: float | None = None
     # Upper clip of the critic's target (lower: -1/(1-gamma)). 0 as the original code
     # (clip_pos_returns=True); with S-ICM, eta/(1-gamma) keeps the intrinsic bonus.
     clip_return_upper: float = 0.0
     hidden: tuple[int, ...] = (256, 256, 256)
-    noise_eps: float = 0.2
-    random_eps: float = 0.3
+    noise_eps: float | None = None  # exploration: N(0, noise_eps) on the action
+    random_eps: float | None = None  # ... and a uniform action with this probability
+    # TD3 (Fujimoto et al.'s values): target smoothing noise and clip, in action units.
+    td3_policy_noise: float = 0.2
+    td3_noise_clip: float = 0.5
+    td3_policy_delay: int = 2
+    # SAC: temperature learning rate, initial temperature, target entropy (None: -|A|).
+    # 0.1, not the usual 1: with rewards of -1/0 a temperature of 1 makes the entropy
+    # bonus as large as the reward and the return clip cuts it; on Reach (small
+    # schedule) 1.0 reached 90% test success after 5 epochs, 0.1 100% after 1.
+    sac_alpha_lr: float = 1e-3
+    sac_init_alpha: float = 0.1
+    sac_target_entropy: float | None = None
     # HER
     replay_k: int = 4
     # Normaliser
@@ -122,11 +151,17 @@ class TrainConfig:
 
         env = envs.canonical_name(self.env)
         if self.method not in METHODS:
-            raise ValueError(f"unknown method {self.method!r}; valid: {', '.join(METHODS)}")
+            raise ValueError(
+                f"unknown method {self.method!r}: methods are LEARNER[_her][_per][_sicm] "
+                f"(PER with HER), valid learners: {', '.join(LEARNER_NAMES)}; "
+                "e.g. ddpg_her_sicm, td3_her, sac_her_per_sicm"
+            )
         if self.schedule not in SCHEDULES:
             raise ValueError(f"unknown schedule {self.schedule!r}; valid: {', '.join(SCHEDULES)}")
         fill: dict[str, Any] = {"env": env}
-        for k, v in {**METHODS[self.method], **SCHEDULES[self.schedule]}.items():
+        defaults = {**METHODS[self.method], **SCHEDULES[self.schedule]}
+        defaults.update(LEARNER_DEFAULTS[self.learner])
+        for k, v in defaults.items():
             if getattr(self, k) is None:
                 fill[k] = v
         if self.epochs is None:
@@ -153,6 +188,7 @@ class TrainConfig:
             "test_every",
             "buffer_size",
             "stop_patience",
+            "td3_policy_delay",
         )
         for name in positive_int:
             v = getattr(self, name)
@@ -210,7 +246,12 @@ class TrainConfig:
         ):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        for name in ("noise_eps", "action_l2", "per_alpha"):
+        for name in ("sac_alpha_lr", "sac_init_alpha"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.sac_target_entropy is not None and not self.sac_target_entropy < float("inf"):
+            raise ValueError(f"sac_target_entropy must be finite, got {self.sac_target_entropy}")
+        for name in ("noise_eps", "action_l2", "per_alpha", "td3_policy_noise", "td3_noise_clip"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not 0.0 <= self.per_beta0 <= 1.0:
@@ -219,6 +260,11 @@ class TrainConfig:
             raise ValueError(f"replay_k must be >= 0, got {self.replay_k}")
         if not self.hidden or any(h < 1 for h in self.hidden) or self.forward_hidden < 1:
             raise ValueError("hidden layer sizes must be positive")
+
+    @property
+    def learner(self) -> str:
+        """The learner the method names: its first word (ddpg, td3, sac)."""
+        return self.method.split("_")[0]
 
     @property
     def future_p(self) -> float:

@@ -40,6 +40,20 @@ class Actor(nn.Module):
         return jnp.tanh(MLP(self.hidden, self.action_size)(obs_goal))
 
 
+class GaussianActor(nn.Module):
+    """SAC's policy head: o||g -> (mean, log_std) of a Gaussian over pre-tanh actions.
+    One MLP with 2 x action_size outputs, so its first action_size output columns are a
+    plain actor (`Actor`'s layout): the deterministic policy tanh(mean) exports as is."""
+
+    action_size: int
+    hidden: Sequence[int] = (256, 256, 256)
+
+    @nn.compact
+    def __call__(self, obs_goal: jax.Array) -> tuple[jax.Array, jax.Array]:
+        out = MLP(self.hidden, 2 * self.action_size)(obs_goal)
+        return out[..., : self.action_size], out[..., self.action_size :]
+
+
 class Critic(nn.Module):
     """Q(o||g, a) -> scalar."""
 

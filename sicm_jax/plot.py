@@ -18,16 +18,18 @@ from collections import defaultdict
 
 import numpy as np
 
+from sicm_jax.config import METHODS
 from sicm_jax.experiments import test_rounds
 
-LABELS = {
-    "ddpg": "DDPG",
-    "ddpg_sicm": "DDPG+S-ICM",
-    "ddpg_her": "DDPG+HER",
-    "ddpg_her_sicm": "DDPG+HER+S-ICM",
-    "ddpg_her_per": "DDPG+HER+PER",
-    "ddpg_her_per_sicm": "DDPG+HER+PER+S-ICM",
-}
+
+def label(method: str) -> str:
+    """ddpg_her_per_sicm -> DDPG+HER+PER+S-ICM (any learner)."""
+    words = {"her": "HER", "per": "PER", "sicm": "S-ICM"}
+    first, *rest = method.split("_")
+    return "+".join([first.upper()] + [words.get(w, w) for w in rest])
+
+
+LABELS = {m: label(m) for m in METHODS}
 
 
 def load_run(run_dir: str) -> dict:

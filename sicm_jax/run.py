@@ -17,7 +17,7 @@ from typing import Any
 
 from envs import platform as _platform  # noqa: F401  (XLA flags before JAX starts)
 from envs.registry import GYM_IDS, NAMES
-from sicm_jax.config import METHODS, SCHEDULES, TrainConfig
+from sicm_jax.config import LEARNER_NAMES, SCHEDULES, TrainConfig
 
 ALIASES = {"algo": "method"}
 RUN_OPTIONS: dict[str, tuple[type, Any, str]] = {
@@ -28,7 +28,14 @@ RUN_OPTIONS: dict[str, tuple[type, Any, str]] = {
 }
 HELP = {
     "env": f"task: {', '.join(NAMES)} (or {', '.join(GYM_IDS)})",
-    "method": f"{', '.join(METHODS)} (alias: algo)",
+    "method": "LEARNER[_her][_per][_sicm], LEARNER one of "
+    f"{', '.join(LEARNER_NAMES)}: e.g. ddpg_her_sicm, td3_her, sac_her_per_sicm (alias: algo)",
+    "polyak": "target averaging (default per learner: DDPG 0.95 per cycle, TD3/SAC 0.995)",
+    "action_l2": "actor's action penalty (default: DDPG/TD3 1.0, SAC 0)",
+    "noise_eps": "exploration noise std (default: DDPG/TD3 0.2, SAC 0)",
+    "random_eps": "probability of a uniform random action (default: DDPG/TD3 0.3, SAC 0)",
+    "td3_policy_delay": "TD3: critic updates per actor and target update",
+    "sac_target_entropy": "SAC: entropy the temperature tunes for (default: -|A|)",
     "schedule": f"sample budget preset: {', '.join(SCHEDULES)}",
     "seed": "first seed",
     "seeds": "number of seeds, trained vmapped in one program",

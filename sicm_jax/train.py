@@ -1,9 +1,11 @@
-"""`make_train(config) -> train(key)`: DDPG (+HER, +PER, +S-ICM) as one jitted program.
+"""`make_train(config) -> train(key)`: an off-policy learner (DDPG, TD3, SAC) with HER,
+PER and S-ICM as one jitted program.
 
 One *cycle* = rollouts of a batch of vmapped envs for one episode (lax.scan over
 time), buffer insert, normaliser update, a lax.scan over `n_batches` minibatch updates
-(sample with HER/PER, add S-ICM's intrinsic reward, update critic, actor and forward
-model, write back priorities), then the target update. An *epoch* is a scan over
+(the sampler picks transitions, HER relabels them, S-ICM adds its intrinsic reward and
+trains its forward model, the learner updates, the sampler takes back |TD|), then the
+learner's end-of-cycle hook (DDPG's target update). An *epoch* is a scan over
 `n_cycles` cycles followed by deterministic test episodes. `train` scans epochs, so
 `jax.jit(jax.vmap(train))(keys)` runs several seeds in one program.
 
@@ -26,10 +28,9 @@ from jax.sharding import PartitionSpec as P
 import envs
 from envs import parallel
 from sicm_jax import buffer as buffer_lib
-from sicm_jax import her, per
+from sicm_jax import her, learners, per, samplers
 from sicm_jax import normalizer as norm
 from sicm_jax.config import TrainConfig
-from sicm_jax.ddpg import DDPG, DDPGState
 from sicm_jax.icm import SICM, ICMState
 from sicm_jax.rollout import run_episodes
 
@@ -38,12 +39,14 @@ AXIS = parallel.AXIS
 
 @struct.dataclass
 class TrainState:
-    learner: DDPGState
+    learner: Any  # the learner's own state (learners.DDPGState, TD3State, SACState)
     icm: ICMState | None
     obs_norm: norm.NormState
     goal_norm: norm.NormState
     buffer: buffer_lib.Buffer  # leading axis: worker
-    tree: per.SumTree | None  # leading axis: worker
+    # The sampler's state (leading axis: worker): PER's sum-tree, None for uniform.
+    # Named `tree` as before samplers existed, so earlier checkpoints restore.
+    tree: per.SumTree | None
     key: jax.Array
     epoch: jax.Array
     updates: jax.Array
@@ -105,25 +108,13 @@ class Trainer:
             )
         self.local_capacity = capacity
         self.obs_goal_size = env.observation_dim + env.goal_size
-        self.learner = DDPG(
-            self.obs_goal_size,
-            env.action_size,
-            hidden=cfg.hidden,
-            gamma=cfg.gamma,
-            polyak=cfg.polyak,
-            actor_lr=cfg.actor_lr,
-            critic_lr=cfg.critic_lr,
-            action_l2=cfg.action_l2,
-            noise_eps=cfg.noise_eps,
-            random_eps=cfg.random_eps,
-            clip_upper=cfg.clip_return_upper,
-        )
+        self.learner = learners.make(cfg, self.obs_goal_size, env.action_size)
+        self.sampler = samplers.make(cfg, self.horizon)
         self.sicm = (
             SICM(self.obs_goal_size, env.action_size, cfg.eta, cfg.forward_hidden, cfg.forward_lr)
             if cfg.icm
             else None
         )
-        self.beta_updates = cfg.beta_updates  # PER's anneal horizon, fixed at run start
         axis = AXIS if self.n_workers > 1 else None
         self._axis = axis
         if self.n_workers > 1:
@@ -173,12 +164,12 @@ class Trainer:
 
     # ----------------------------------------------------------------- init
     def init(self, key: jax.Array) -> TrainState:
-        env, c = self.env, self.config
+        env = self.env
         k_learner, k_icm, k_run = jax.random.split(key, 3)
         buf = buffer_lib.init(
             self.local_capacity, self.horizon, env.observation_dim, env.goal_size, env.action_size
         )
-        tree = per.init(self.local_capacity * self.horizon) if c.per else None
+        tree = self.sampler.init(self.local_capacity * self.horizon)
         stack = lambda x: jax.tree.map(
             lambda a: jnp.broadcast_to(a, (self.n_workers,) + a.shape), x
         )  # noqa: E731
@@ -210,10 +201,8 @@ class Trainer:
 
         episodes, info = run_episodes(env, explore, k_roll, self.local_envs)
         buf, slots = buffer_lib.add(state.buffer, episodes, k_buf)
-        tree = state.tree
-        if c.per:
-            new = (slots[:, None] * self.horizon + jnp.arange(self.horizon)[None]).reshape(-1)
-            tree = per.set_max(tree, new, c.per_alpha)
+        new = (slots[:, None] * self.horizon + jnp.arange(self.horizon)[None]).reshape(-1)
+        tree = self.sampler.insert(state.tree, new)
 
         # Normaliser: all new transitions, HER-relabelled, as the original code does.
         fresh = buffer_lib.Buffer(data=episodes, size=jnp.asarray(self.local_envs))
@@ -234,22 +223,13 @@ class Trainer:
         def update(carry, k):
             learner, icm, tree, n = carry
             k_idx, k_rel = jax.random.split(k)
-            if c.per:
-                idx, prob = per.sample(tree, k_idx, self.local_batch)
-                ep, t = idx // self.horizon, idx % self.horizon
-                n_items = buf.size * self.horizon
-                beta = per.beta_schedule(n, self.beta_updates, c.per_beta0)
-                weight = per.importance_weights(prob, n_items, beta)
-            else:
-                ep, t = her.uniform_indices(buf, k_idx, self.local_batch)
-                weight = jnp.ones(self.local_batch)
+            k_learn = jax.random.fold_in(k, 1)  # apart from k_idx, k_rel: DDPG unchanged
+            ep, t, weight = self.sampler.sample(buf, tree, k_idx, self.local_batch, n)
             b = her.relabel(buf, k_rel, ep, t, c.future_p, env.compute_reward)
             x = self.obs_goal(state, b["obs"], b["goal"])
             x_next = self.obs_goal(state, b["next_obs"], b["goal"])
             reward = b["reward"]
-            metrics = {"extrinsic_reward": jnp.mean(reward)}
-            if c.per:
-                metrics["per_beta"] = beta
+            metrics = {"extrinsic_reward": jnp.mean(reward), **self.sampler.metrics(n)}
             if self.sicm is not None:
                 r_i = self.sicm.intrinsic_reward(icm.params, x, b["action"], x_next)
                 icm, m_icm = self.sicm.update(icm, x, b["action"], x_next, self._axis)
@@ -268,9 +248,8 @@ class Trainer:
                 "next_obs": x_next,
                 "weight": weight,
             }
-            learner, m, td = self.learner.update(learner, batch, self._axis)
-            if c.per:
-                tree = per.update(tree, ep * self.horizon + t, td + c.per_eps, c.per_alpha)
+            learner, m, td = self.learner.update(learner, batch, k_learn, n, self._axis)
+            tree = self.sampler.update_priorities(tree, ep, t, td)
             metrics.update(
                 m, nan_updates=m["nan_updates"] + nan_icm, her_fraction=jnp.mean(b["her"])
             )
@@ -281,7 +260,7 @@ class Trainer:
             (state.learner, state.icm, state.tree, state.updates),
             jax.random.split(k_upd, c.n_batches),
         )
-        learner = self.learner.update_targets(learner)
+        learner = self.learner.end_cycle(learner)
         metrics = jax.tree.map(jnp.mean, metrics)
         metrics["nan_updates"] = metrics["nan_updates"] * c.n_batches
         train_success = jnp.mean(info["success"])
@@ -381,7 +360,7 @@ class Trainer:
         """A (seeds-stacked) state with a smaller, never-overflowed buffer, re-allocated
         to this trainer's capacity: what a run extended to more epochs resumes from.
         Exact: the buffer's slots beyond its size are never read, and the sum-tree is
-        rebuilt bit-for-bit (per.grow)."""
+        rebuilt bit-for-bit (samplers' grow)."""
         old = state.buffer.capacity
         if old == self.local_capacity:
             return state
@@ -390,9 +369,7 @@ class Trainer:
         # old < local_capacity <= max_capacity: it was allocated for fewer epochs than
         # it would take to fill, so it has never overflowed.
         buffer = buffer_lib.grow(state.buffer, self.local_capacity)
-        tree = state.tree
-        if tree is not None:
-            tree = per.grow(tree, self.local_capacity * self.horizon)
+        tree = self.sampler.grow(state.tree, self.local_capacity * self.horizon)
         return self.place(state.replace(buffer=buffer, tree=tree), seed_axis=True)
 
     def place(self, state: TrainState, seed_axis: bool = False) -> TrainState:
@@ -418,9 +395,10 @@ class Trainer:
         )
 
     def policy_params(self, state: TrainState) -> dict[str, Any]:
-        """What deployment needs: actor weights and the normaliser statistics."""
+        """What deployment needs: the learner's deterministic policy (a ReLU MLP with a
+        tanh output) and the normaliser statistics."""
         return {
-            "actor": state.learner.actor,
+            "actor": self.learner.policy_params(state.learner),
             "obs_norm": state.obs_norm,
             "goal_norm": state.goal_norm,
         }

@@ -61,7 +61,8 @@ def test_replay_allocation_is_what_the_run_can_insert():
     "bad,needle",
     [
         (dict(env="slide"), "reach"),
-        (dict(method="td3"), "valid"),
+        (dict(method="ppo_her"), r"LEARNER\[_her\]\[_per\]\[_sicm\]"),
+        (dict(method="ddpg_per_her"), "valid learners: ddpg, td3, sac"),
         (dict(eta=-0.1), "eta"),
         (dict(epochs=0), "epochs"),
         (dict(seeds=0), "seeds"),

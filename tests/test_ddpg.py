@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sicm_jax.ddpg import DDPG
+from sicm_jax.learners import DDPG
 
 X, A, H = 5, 2, (8, 8)
 GAMMA, LR, L2 = 0.98, 1e-3, 1.0
@@ -89,12 +89,12 @@ def test_one_update_matches_hand_written_losses_and_adam():
         rtol=1e-5,
         atol=1e-6,
     )
-    # Targets move only in update_targets: target <- 0.95 target + 0.05 online.
+    # Targets move only in end_cycle: target <- 0.95 target + 0.05 online.
     assert all(
         np.array_equal(a, b_)
         for a, b_ in zip(jax.tree.leaves(new.target_critic), jax.tree.leaves(s.target_critic))
     )
-    mixed = ddpg.update_targets(new)
+    mixed = ddpg.end_cycle(new)
     for t, t0, o in zip(
         jax.tree.leaves(mixed.target_actor),
         jax.tree.leaves(s.target_actor),

@@ -6,8 +6,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sicm_jax.ddpg import DDPG
 from sicm_jax.icm import SICM
+from sicm_jax.learners import DDPG
 
 X, A = 7, 4
 

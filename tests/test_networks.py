@@ -8,8 +8,8 @@ import jax
 import numpy as np
 from scipy import stats
 
-from sicm_jax.ddpg import DDPG
 from sicm_jax.icm import SICM
+from sicm_jax.learners import DDPG
 
 OBS_GOAL, ACTION = 28, 4  # Push: 25 + 3, and the 4-d action
 

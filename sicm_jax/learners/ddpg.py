@@ -1,40 +1,27 @@
-"""DDPG (Lillicrap et al.) with the original HER code's choices: target clipped to
-[-1/(1-gamma), 0] (the upper end is `clip_upper`: the original's clip_pos_returns=True
-is 0, False is inf; with S-ICM's positive bonus, eta/(1-gamma) keeps it), actor loss -Q + action_l2 * ||a||^2, Adam for both, polyak-averaged
-targets updated once per cycle.
-
-The learner sees batches, never buffers: {"obs", "action", "reward", "next_obs",
-"weight"}, with obs already normalised and concatenated with the goal. Any learner
-with the same five methods (init, act, explore, update, update_targets) can replace
-it (TD3, SAC) without touching HER, PER or S-ICM.
-"""
+"""DDPG (Lillicrap et al. 2016) with the original HER code's choices: the target clipped
+to [-1/(1-gamma), clip_upper] (`base.clip_target`), actor loss -Q + action_l2 * ||a||^2,
+Adam for both, polyak-averaged targets updated once per cycle (`end_cycle`), and the
+HER code's exploration (Gaussian noise, random actions)."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Protocol
 
 import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
 
+from sicm_jax.learners.base import (
+    Batch,
+    Metrics,
+    check_clip_upper,
+    clip_target,
+    gradient_step,
+    perturb,
+    polyak,
+)
 from sicm_jax.networks import Actor, Critic
-from sicm_jax.optim import apply_if_finite
-
-Batch = dict[str, jax.Array]
-
-
-class Learner(Protocol):
-    def init(self, key: jax.Array): ...
-
-    def act(self, state, obs_goal: jax.Array) -> jax.Array: ...
-
-    def explore(self, state, obs_goal: jax.Array, key: jax.Array) -> jax.Array: ...
-
-    def update(self, state, batch: Batch, axis_name: str | None = None): ...
-
-    def update_targets(self, state): ...
 
 
 @struct.dataclass
@@ -48,6 +35,8 @@ class DDPGState:
 
 
 class DDPG:
+    name = "ddpg"
+
     def __init__(
         self,
         obs_goal_size: int,
@@ -68,10 +57,7 @@ class DDPG:
         self.obs_goal_size, self.action_size = obs_goal_size, action_size
         self.gamma, self.polyak, self.action_l2 = gamma, polyak, action_l2
         self.noise_eps, self.random_eps = noise_eps, random_eps
-        self.clip_return = 1.0 / (1.0 - gamma)
-        if not clip_upper >= 0.0:
-            raise ValueError(f"clip_upper must be in [0, inf], got {clip_upper}")
-        self.clip_upper = clip_upper
+        self.clip_upper = check_clip_upper(clip_upper)
         self.actor_tx, self.critic_tx = optax.adam(actor_lr), optax.adam(critic_lr)
 
     def init(self, key: jax.Array) -> DDPGState:
@@ -95,20 +81,16 @@ class DDPG:
 
     def explore(self, state: DDPGState, obs_goal: jax.Array, key: jax.Array) -> jax.Array:
         """pi + N(0, noise_eps), clipped; with probability random_eps a uniform action."""
-        k_noise, k_rand, k_u = jax.random.split(key, 3)
-        a = self.act(state, obs_goal)
-        a = jnp.clip(a + self.noise_eps * jax.random.normal(k_noise, a.shape), -1.0, 1.0)
-        lead = a.shape[:-1]
-        random = jax.random.uniform(k_u, a.shape, minval=-1.0, maxval=1.0)
-        use_random = jax.random.uniform(k_rand, lead + (1,)) < self.random_eps
-        return jnp.where(use_random, random, a)
+        return perturb(self.act(state, obs_goal), key, self.noise_eps, self.random_eps)
+
+    def policy_params(self, state: DDPGState) -> dict:
+        return state.actor
 
     # ----------------------------------------------------------- learning
     def target_q(self, state: DDPGState, batch: Batch) -> jax.Array:
         next_a = self.actor_net.apply(state.target_actor, batch["next_obs"])
         next_q = self.critic_net.apply(state.target_critic, batch["next_obs"], next_a)
-        target = batch["reward"] + self.gamma * next_q
-        return jax.lax.stop_gradient(jnp.clip(target, -self.clip_return, self.clip_upper))
+        return clip_target(batch["reward"] + self.gamma * next_q, self.gamma, self.clip_upper)
 
     def critic_loss(self, critic: dict, state: DDPGState, batch: Batch) -> tuple[jax.Array, tuple]:
         q = self.critic_net.apply(critic, batch["obs"], batch["action"])
@@ -122,33 +104,38 @@ class DDPG:
         return -jnp.mean(q) + self.action_l2 * jnp.mean(a**2)
 
     def update(
-        self, state: DDPGState, batch: Batch, axis_name: str | None = None
-    ) -> tuple[DDPGState, dict[str, jax.Array], jax.Array]:
+        self,
+        state: DDPGState,
+        batch: Batch,
+        key: jax.Array | None = None,
+        step: jax.Array | None = None,
+        axis_name: str | None = None,
+    ) -> tuple[DDPGState, Metrics, jax.Array]:
         """One critic and one actor step from the same batch and the same parameters
-        (as the original code). Returns (state, metrics, |TD error| per sample)."""
+        (as the original code); DDPG needs neither the key nor the step. Returns
+        (state, metrics, |TD error| per sample)."""
         (c_loss, (q, td)), c_grads = jax.value_and_grad(self.critic_loss, has_aux=True)(
             state.critic, state, batch
         )
         a_loss, a_grads = jax.value_and_grad(self.actor_loss)(state.actor, state, batch)
         metrics = {"critic_loss": c_loss, "actor_loss": a_loss, "q_mean": jnp.mean(q)}
         if axis_name is not None:
-            c_grads, a_grads, metrics = jax.lax.pmean((c_grads, a_grads, metrics), axis_name)
-        critic, critic_opt, ok_c = apply_if_finite(
-            self.critic_tx, state.critic, state.critic_opt, c_grads
+            metrics = jax.lax.pmean(metrics, axis_name)
+        critic, critic_opt, skip_c = gradient_step(
+            self.critic_tx, state.critic, state.critic_opt, c_grads, axis_name
         )
-        actor, actor_opt, ok_a = apply_if_finite(
-            self.actor_tx, state.actor, state.actor_opt, a_grads
+        actor, actor_opt, skip_a = gradient_step(
+            self.actor_tx, state.actor, state.actor_opt, a_grads, axis_name
         )
-        metrics["nan_updates"] = 2.0 - ok_c - ok_a
+        metrics["nan_updates"] = skip_c + skip_a
         state = state.replace(
             critic=critic, critic_opt=critic_opt, actor=actor, actor_opt=actor_opt
         )
         return state, metrics, jnp.abs(td)
 
-    def update_targets(self, state: DDPGState) -> DDPGState:
-        """target <- polyak * target + (1 - polyak) * online."""
-        mix = lambda t, o: jax.tree.map(lambda a, b: self.polyak * a + (1 - self.polyak) * b, t, o)  # noqa: E731
+    def end_cycle(self, state: DDPGState) -> DDPGState:
+        """target <- polyak * target + (1 - polyak) * online, once per cycle."""
         return state.replace(
-            target_actor=mix(state.target_actor, state.actor),
-            target_critic=mix(state.target_critic, state.critic),
+            target_actor=polyak(state.target_actor, state.actor, self.polyak),
+            target_critic=polyak(state.target_critic, state.critic, self.polyak),
         )

@@ -1,0 +1,65 @@
+"""DDPG's numbers before and after the learner refactor (issue #10): short CI-sized runs
+whose per-cycle metrics and final parameter sums were written to
+`tests/data/ddpg_golden.json` by the trainer as it was *before* learners/ and samplers
+existed (commit recorded in the file). `tests/test_learners.py` reruns them with today's
+code and requires the same numbers, so the refactor cannot silently change DDPG.
+
+    python tests/ddpg_golden.py     # rewrite the file (only when DDPG is meant to change)
+"""
+
+from __future__ import annotations
+
+import envs  # noqa: F401  (XLA flags before JAX)
+
+# isort: split
+
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import numpy as np
+
+from sicm_jax import make_train, preset
+
+PATH = os.path.join(os.path.dirname(__file__), "data", "ddpg_golden.json")
+# Uniform sampling, and everything on at once (PER + S-ICM), on Reach's CI schedule.
+RUNS = {
+    "reach_ddpg_her": dict(method="ddpg_her", env="reach"),
+    "reach_ddpg_her_per_sicm": dict(method="ddpg_her_per_sicm", env="reach"),
+}
+KEYS = ("critic_loss", "actor_loss", "q_mean", "extrinsic_reward", "her_fraction")
+
+
+def run(name: str) -> dict:
+    spec = RUNS[name]
+    cfg = preset(spec["method"], env=spec["env"], schedule="ci", epochs=1, seed=3)
+    trainer = make_train(cfg).trainer
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(3))
+    state, cycles = jax.jit(lambda s: trainer.cycles(s, cfg.n_cycles))(state)
+    out = {k: np.asarray(cycles[k], np.float64).tolist() for k in KEYS if k in cycles}
+    for k in ("intrinsic_reward", "forward_loss", "per_beta"):
+        if k in cycles:
+            out[k] = np.asarray(cycles[k], np.float64).tolist()
+    params = trainer.policy_params(state)["actor"]
+    out["actor_abs_sum"] = float(
+        sum(np.abs(np.asarray(x, np.float64)).sum() for x in jax.tree.leaves(params))
+    )
+    out["obs_mean_sum"] = float(np.asarray(state.obs_norm.mean, np.float64).sum())
+    return out
+
+
+def main() -> None:
+    commit = subprocess.run(
+        ["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=os.path.dirname(__file__)
+    ).stdout.strip()
+    data = {"commit": commit, "runs": {name: run(name) for name in RUNS}}
+    os.makedirs(os.path.dirname(PATH), exist_ok=True)
+    with open(PATH, "w") as f:
+        json.dump(data, f, indent=1)
+    print(f"wrote {PATH} at {commit}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
