@@ -20,13 +20,14 @@ import sys
 
 import numpy as np
 
+from sicm_jax import cli
 from sicm_jax import experiments as ex
 from sicm_jax.plot import plot
 from sicm_jax.runner import run
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
+    p = cli.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     p.add_argument(

@@ -24,6 +24,7 @@ import numpy as np
 import report
 
 from envs import parity, reference, scripted
+from sicm_jax import cli
 
 
 def measure(task: str, n_replay: int, n_scripted: int, n_contact: int) -> dict:
@@ -113,7 +114,7 @@ def measure(task: str, n_replay: int, n_scripted: int, n_contact: int) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
+    p = cli.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     p.add_argument("--tasks", nargs="+", default=list(envs.NAMES))

@@ -27,6 +27,7 @@ import jax
 import numpy as np
 
 from envs import parallel
+from sicm_jax import cli
 
 GYM_IDS = {
     "reach": "FetchReach-v4",
@@ -136,7 +137,7 @@ def gym_vector_steps_per_second(task: str, n_steps: int, n_procs: int = 2) -> di
 
 
 def main(argv: list[str] | None = None) -> None:
-    p = argparse.ArgumentParser(
+    p = cli.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     p.add_argument("--tasks", nargs="+", default=list(GYM_IDS), choices=list(GYM_IDS))

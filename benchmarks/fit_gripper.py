@@ -22,6 +22,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from envs import reference
+from sicm_jax import cli
 
 TASKS = ("reach", "push", "pick_and_place")
 BODIES = (
@@ -97,7 +98,7 @@ def current_params() -> np.ndarray:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(
+    p = cli.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     p.add_argument("--iters", type=int, default=250)

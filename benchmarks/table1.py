@@ -27,6 +27,7 @@ import platform
 import sys
 import time
 
+from sicm_jax import cli
 from sicm_jax import experiments as ex
 from sicm_jax.runner import run
 
@@ -213,7 +214,7 @@ def build_table(
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
+    p = cli.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     p.add_argument("--experiment", default="table1")

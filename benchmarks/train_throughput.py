@@ -22,7 +22,7 @@ import time
 import jax
 import report
 
-from sicm_jax import make_train, preset
+from sicm_jax import cli, make_train, preset
 
 
 def time_cycles(
@@ -52,7 +52,7 @@ def time_cycles(
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
+    p = cli.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     p.add_argument("--envs", nargs="+", default=["reach", "push"])

@@ -25,6 +25,7 @@ import numpy as np
 import report
 
 from envs.reference import make_gym
+from sicm_jax import cli
 from sicm_jax.deploy import Policy, PolicyFormatError, run_gymnasium
 
 
@@ -53,7 +54,7 @@ def mjx_success(policy: Policy, task: str, first: list[dict]) -> np.ndarray:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
+    p = cli.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     p.add_argument("policies", nargs="+", help="exported policy paths (.npz/.json or stem)")

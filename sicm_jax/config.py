@@ -194,6 +194,12 @@ class TrainConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        if (
+            not isinstance(self.seed, int)
+            or isinstance(self.seed, bool)
+            or not (0 <= self.seed and self.seed + self.seeds <= 2**31)
+        ):
+            raise ValueError(f"seed must be an integer in [0, 2**31 - seeds], got {self.seed!r}")
         if not isinstance(self.n_test_episodes, int) or self.n_test_episodes < 1:
             raise ValueError(
                 f"n_test_episodes must be a positive integer, got {self.n_test_episodes!r}"

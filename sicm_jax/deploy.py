@@ -38,6 +38,61 @@ def _paths(path: str) -> tuple[str, str]:
     return path + ".npz", path + ".json"
 
 
+# Metadata keys the runner needs, with their JSON types.
+META_KEYS: dict[str, type | tuple[type, ...]] = {
+    "env": str,
+    "observation_size": int,
+    "goal_size": int,
+    "action_size": int,
+    "observation_layout": list,
+    "clip_obs": (int, float),
+    "norm_clip": (int, float),
+    "n_layers": int,
+}
+
+
+def _read_meta(json_path: str) -> dict:
+    try:
+        with open(json_path) as f:
+            meta = json.load(f)
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise PolicyFormatError(f"{json_path} is not valid JSON ({e})") from None
+    if not isinstance(meta, dict):
+        raise PolicyFormatError(
+            f"{json_path} holds a JSON {type(meta).__name__}, not the policy's metadata object"
+        )
+    return meta
+
+
+def _check_meta(meta: dict, json_path: str) -> None:
+    for key, kind in META_KEYS.items():
+        if key not in meta:
+            raise PolicyFormatError(f"{json_path} lacks the key {key!r}")
+        value = meta[key]
+        if not isinstance(value, kind) or isinstance(value, bool):
+            raise PolicyFormatError(f"{json_path}: {key!r} is {value!r}, not a {kind}")
+    if meta["n_layers"] < 1:
+        raise PolicyFormatError(f"{json_path}: n_layers must be >= 1, got {meta['n_layers']}")
+    layout = meta["observation_layout"]
+    if not all(isinstance(x, list) and len(x) == 2 and isinstance(x[1], int) for x in layout):
+        raise PolicyFormatError(f"{json_path}: observation_layout must be [[name, size], ...]")
+
+
+def _read_arrays(npz_path: str) -> dict[str, np.ndarray]:
+    """The .npz's arrays, or a PolicyFormatError saying the file is damaged: an export
+    writes plain arrays only (no pickled objects), so anything else is not ours."""
+    if os.path.getsize(npz_path) == 0:
+        raise PolicyFormatError(f"{npz_path} is empty (0 bytes): re-export the policy")
+    try:
+        with np.load(npz_path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except Exception as e:  # zipfile/EOF/format errors from a damaged or foreign file
+        raise PolicyFormatError(
+            f"{npz_path} is damaged or not a policy's .npz ({type(e).__name__}): "
+            "re-export it with python -m sicm_jax.export RUN_DIR"
+        ) from None
+
+
 @dataclass
 class Policy:
     """The exported deterministic actor: clip -> normalise -> MLP (ReLU) -> tanh."""
@@ -58,8 +113,7 @@ class Policy:
         for p in (npz_path, json_path):
             if not os.path.exists(p):
                 raise FileNotFoundError(f"policy file {p} not found (export writes .npz + .json)")
-        with open(json_path) as f:
-            meta = json.load(f)
+        meta = _read_meta(json_path)
         if meta.get("format") != FORMAT:
             raise PolicyFormatError(
                 f"{json_path} is not a {FORMAT} file (format={meta.get('format')!r})"
@@ -70,18 +124,38 @@ class Policy:
                 f"{json_path} has format version {version!r}; this sicm_jax reads up to "
                 f"{FORMAT_VERSION}: upgrade sicm_jax to run it"
             )
-        with np.load(npz_path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
+        _check_meta(meta, json_path)
+        arrays = _read_arrays(npz_path)
         n = meta["n_layers"]
-        try:
-            kernels = [arrays[f"kernel_{i}"].astype(np.float32) for i in range(n)]
-            biases = [arrays[f"bias_{i}"].astype(np.float32) for i in range(n)]
-            norms = {
-                k: arrays[k].astype(np.float32)
-                for k in ("obs_mean", "obs_std", "goal_mean", "goal_std")
-            }
-        except KeyError as e:
-            raise PolicyFormatError(f"{npz_path} lacks array {e}") from None
+        names = [f"{w}_{i}" for i in range(n) for w in ("kernel", "bias")]
+        names += ["obs_mean", "obs_std", "goal_mean", "goal_std"]
+        for name in names:
+            if name not in arrays:
+                raise PolicyFormatError(f"{npz_path} lacks array {name!r}")
+            a = arrays[name]
+            if not np.issubdtype(a.dtype, np.floating):
+                raise PolicyFormatError(
+                    f"{npz_path}: array {name!r} has dtype {a.dtype}, not float"
+                )
+            if not np.all(np.isfinite(a)):
+                raise PolicyFormatError(f"{npz_path}: array {name!r} has non-finite values")
+        want_dims = {"kernel": 2, "bias": 1, "obs": 1, "goal": 1}
+        for name in names:
+            if arrays[name].ndim != want_dims[name.split("_")[0]]:
+                raise PolicyFormatError(
+                    f"{npz_path}: array {name!r} has shape {arrays[name].shape}"
+                )
+        if np.any(arrays["obs_std"] <= 0) or np.any(arrays["goal_std"] <= 0):
+            raise PolicyFormatError(f"{npz_path}: normaliser std must be > 0")
+        f32 = lambda k: arrays[k].astype(np.float32)  # noqa: E731
+        kernels = [f32(f"kernel_{i}") for i in range(n)]
+        biases = [f32(f"bias_{i}") for i in range(n)]
+        norms = {k: f32(k) for k in ("obs_mean", "obs_std", "goal_mean", "goal_std")}
+        for i, (k, b_) in enumerate(zip(kernels, biases)):
+            if b_.shape != (k.shape[1],):
+                raise PolicyFormatError(
+                    f"{npz_path}: bias_{i} has shape {b_.shape}, kernel_{i} {k.shape}"
+                )
         policy = cls(meta=meta, kernels=kernels, biases=biases, **norms)
         policy._check_shapes()
         if expect_env is not None:
@@ -215,6 +289,13 @@ def run_gymnasium(policy: Policy, env_id: str, episodes: int, seed: int = 0) -> 
     }
 
 
+def _int_option(opts: dict[str, str], key: str, default: int) -> int:
+    try:
+        return int(opts.get(key, default))
+    except ValueError:
+        raise ValueError(f"{key} must be an integer, got {opts[key]!r}") from None
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     usage = "usage: python -m sicm_jax.deploy POLICY [env=FetchReach-v4] [episodes=50] [seed=0]"
@@ -238,10 +319,12 @@ def main(argv: list[str] | None = None) -> int:
         from envs.registry import gym_id
 
         env_id = opts.get("env", gym_id(policy.env))
-        episodes = int(opts.get("episodes", 50))
+        episodes, seed = _int_option(opts, "episodes", 50), _int_option(opts, "seed", 0)
         if episodes < 1:
-            raise ValueError("episodes must be >= 1")
-        result = run_gymnasium(policy, env_id, episodes, int(opts.get("seed", 0)))
+            raise ValueError(f"episodes must be >= 1, got {episodes}")
+        if seed < 0:
+            raise ValueError(f"seed must be >= 0, got {seed}")
+        result = run_gymnasium(policy, env_id, episodes, seed)
     except (PolicyFormatError, ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

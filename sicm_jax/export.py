@@ -9,7 +9,6 @@ shape, library versions).
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -18,6 +17,7 @@ import time
 
 import numpy as np
 
+from sicm_jax import cli
 from sicm_jax.deploy import FORMAT, FORMAT_VERSION
 
 
@@ -123,9 +123,7 @@ def export_run(
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m sicm_jax.export", description=__doc__.split("\n\n")[0]
-    )
+    p = cli.ArgumentParser(prog="python -m sicm_jax.export", description=__doc__.split("\n\n")[0])
     p.add_argument(
         "run_dir", help="a run directory of python -m sicm_jax.run, or one of its checkpoints/E"
     )

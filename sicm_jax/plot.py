@@ -10,7 +10,6 @@ test round is a point (several per epoch with test_every < n_cycles).
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
@@ -18,6 +17,7 @@ from collections import defaultdict
 
 import numpy as np
 
+from sicm_jax import cli
 from sicm_jax.config import METHODS
 from sicm_jax.experiments import test_rounds
 
@@ -110,9 +110,7 @@ def plot(
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m sicm_jax.plot", description=__doc__.split("\n\n")[0]
-    )
+    p = cli.ArgumentParser(prog="python -m sicm_jax.plot", description=__doc__.split("\n\n")[0])
     p.add_argument("run_dirs", nargs="+")
     p.add_argument("--out", default="curves.png")
     p.add_argument("--title", default=None)

@@ -107,6 +107,14 @@ def parse(argv: list[str]) -> tuple[TrainConfig, dict[str, Any]]:
     for a in argv:
         if "=" not in a or a.startswith("="):
             raise UsageError(f"expected key=value, got {a!r} (see --help)")
+    for a in argv:  # one at a time, so the message names the override that failed
+        try:
+            OmegaConf.from_dotlist([a])
+        except Exception as e:  # OmegaConf's grammar errors, or YAML's for a value
+            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise UsageError(
+                f"cannot parse {a!r} ({first}); values are YAML: 3, 0.5, true, [256,256]"
+            ) from None
     try:
         parsed = OmegaConf.to_container(OmegaConf.from_dotlist(argv))
     except OmegaConfBaseException as e:

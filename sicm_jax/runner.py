@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import sys
 import time
 from typing import Any
 
@@ -87,20 +88,42 @@ def _check_same_run(out_dir: str, config: TrainConfig, ignore: set[str] = frozen
 
 def _read_history(path: str, upto_epoch: int) -> list[dict[str, Any]]:
     """Metric lines of epochs <= upto_epoch; later lines (written before a crash that
-    lost their checkpoint) are dropped and recomputed identically on resume."""
+    lost their checkpoint) are dropped and recomputed identically on resume. A torn
+    last line (a kill during its write) is dropped too; a damaged line before the last
+    is an error (the file was edited or corrupted, not cut short)."""
     if not os.path.exists(path):
         return []
     with open(path) as f:
-        rows = [json.loads(line) for line in f if line.strip()]
+        lines = [line for line in f.read().split("\n") if line.strip()]
+    rows = []
+    for i, line in enumerate(lines):
+        try:
+            row = json.loads(line)
+            if not isinstance(row, dict) or not isinstance(row.get("epoch"), int):
+                raise ValueError("not an epoch record")
+        except ValueError:
+            if i == len(lines) - 1:
+                print(f"{path}: dropping a torn last line (a write was cut short)", file=sys.stderr)
+                break
+            raise ValueError(
+                f"{path} line {i + 1} is not a metrics record; fix or move the file"
+            ) from None
+        rows.append(row)
     return [r for r in rows if r["epoch"] <= upto_epoch]
 
 
-def _write_history(path: str, rows: list[dict[str, Any]]) -> None:
+def _write_atomic(path: str, text: str) -> None:
+    """Write, flush to disk, then rename: a reader sees the old file or the new one."""
     tmp = path + ".tmp"
     with open(tmp, "w") as f:
-        for r in rows:
-            f.write(json.dumps(r) + "\n")
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
     os.replace(tmp, path)
+
+
+def _write_history(path: str, rows: list[dict[str, Any]]) -> None:
+    _write_atomic(path, "".join(json.dumps(r) + "\n" for r in rows))
 
 
 def _chunk_sizes(n_cycles: int, chunk: int) -> list[int]:
@@ -188,7 +211,20 @@ def run(
     a run interrupted at any point and re-run with the same arguments ends in the same
     state as an uninterrupted one."""
     config = config.resolve()
-    os.makedirs(out_dir, exist_ok=True)
+    devices = len(jax.devices())
+    if config.n_workers > devices:  # before anything is written
+        raise ValueError(
+            f"n_workers={config.n_workers} but only {devices} devices "
+            "(set SICM_CPU_DEVICES before starting Python)"
+        )
+    if os.path.exists(out_dir) and not os.path.isdir(out_dir):
+        raise ValueError(f"out_dir {out_dir} is a file, not a directory")
+    try:
+        os.makedirs(out_dir, exist_ok=True)
+    except OSError as e:
+        raise ValueError(f"cannot create out_dir {out_dir}: {e.strerror}") from None
+    if not os.access(out_dir, os.W_OK):
+        raise ValueError(f"out_dir {out_dir} is not writable")
     ckpt = Checkpointer(os.path.join(out_dir, "checkpoints"))
     start = ckpt.latest_epoch() or 0
     config = pin_start(config, out_dir, resuming=start > 0)
@@ -198,8 +234,7 @@ def run(
     except ValueError:
         ckpt.close()
         raise
-    with open(os.path.join(out_dir, "config.json"), "w") as f:
-        json.dump(config.to_dict(), f, indent=2)
+    _write_atomic(os.path.join(out_dir, "config.json"), json.dumps(config.to_dict(), indent=2))
     metrics_path = os.path.join(out_dir, "metrics.jsonl")
     trainer = make_train(config).trainer
 
