@@ -18,7 +18,9 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import signal
 import sys
+import threading
 import time
 from typing import Any
 
@@ -35,6 +37,7 @@ from sicm_jax.train import Trainer, TrainState, make_train
 
 # Fault injection for the resume tests: exit abruptly after this many cycle chunks.
 CRASH_ENV = "SICM_CRASH_AFTER_CHUNKS"
+KILL_ENV = "SICM_KILL_DURING"
 # Fields that may change between a run and its continuation in the same out_dir: when
 # it ends. Extending `epochs` keeps what was fixed at the start (PER's beta horizon,
 # pinned in config.json) and grows the replay allocation exactly (Trainer.grow).
@@ -84,6 +87,16 @@ def _check_same_run(out_dir: str, config: TrainConfig, ignore: set[str] = frozen
             f"{out_dir} holds a run with a different config ({lines}); resume it with the same "
             "settings or choose another out_dir"
         )
+
+
+def _kill_point(epoch: int) -> str | None:
+    """`SICM_KILL_DURING=metrics:E` or `checkpoint:E`: where to SIGKILL this process in
+    epoch E (crash-consistency tests); None otherwise."""
+    spec = os.environ.get(KILL_ENV, "")
+    if ":" not in spec:
+        return None
+    where, _, at = spec.partition(":")
+    return where if at.isdigit() and int(at) == epoch else None
 
 
 def _read_history(path: str, upto_epoch: int) -> list[dict[str, Any]]:
@@ -297,8 +310,18 @@ def run(
         stopped = stop_reason(history, config)
         if stopped:
             row["stopped"] = stopped
+        line = json.dumps(row) + "\n"
+        kill = _kill_point(row["epoch"])
         with open(metrics_path, "a") as f:  # metrics first, then the checkpoint (see _read_history)
-            f.write(json.dumps(row) + "\n")
+            if kill == "metrics":  # a real SIGKILL half-way through the append (tests)
+                f.write(line[: len(line) // 2])
+                f.flush()
+                os.kill(os.getpid(), signal.SIGKILL)
+            f.write(line)
+            f.flush()
+            os.fsync(f.fileno())
+        if kill == "checkpoint":  # SIGKILL while orbax writes this epoch (tests)
+            threading.Timer(0.02, os.kill, (os.getpid(), signal.SIGKILL)).start()
         ckpt.save(row["epoch"], state)
         bar.set_postfix(
             test_success=f"{row['test_success_mean']:.2f}",
