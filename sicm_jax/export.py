@@ -47,6 +47,9 @@ def write(path: str, policy_params: dict, config, env) -> str:
         stats = policy_params[f"{name}_norm"]
         arrays[f"{name}_mean"] = np.asarray(stats.mean, np.float32)
         arrays[f"{name}_std"] = np.asarray(stats.std, np.float32)
+    for name, a in arrays.items():
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"refusing to export {path}: {name} has non-finite values")
     meta = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,

@@ -261,7 +261,9 @@ class Trainer:
             jax.random.split(k_upd, c.n_batches),
         )
         learner = self.learner.end_cycle(learner)
-        metrics = jax.tree.map(jnp.mean, metrics)
+        # Averages over the cycle's updates; a skipped (non-finite) update's loss is left
+        # out of them, and counted in nan_updates instead.
+        metrics = jax.tree.map(jnp.nanmean, metrics)
         metrics["nan_updates"] = metrics["nan_updates"] * c.n_batches
         train_success = jnp.mean(info["success"])
         env_nans = jnp.sum(info["nan_resets"])
