@@ -1,9 +1,12 @@
 """What every command line here shares: bad input ends with exit code 2 and one line
-saying what is wrong (argparse's default prints the whole usage block first)."""
+saying what is wrong (argparse's default prints the whole usage block first), and
+Ctrl-C during a run ends it at a chunk boundary with exit code 130 (`RunInterrupted`).
+Imports nothing heavy (no JAX), so `--help` and argument errors are fast."""
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from typing import NoReturn
 
@@ -12,3 +15,15 @@ class ArgumentParser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
         print(f"{self.prog}: error: {message} (see --help)", file=sys.stderr)
         sys.exit(2)
+
+
+class RunInterrupted(Exception):
+    """Ctrl-C: the run stopped at a chunk boundary; its last checkpoint is `saved`."""
+
+    def __init__(self, out_dir: str, start_epoch: int, saved: int):
+        self.out_dir, self.epoch, self.saved = out_dir, start_epoch, saved
+        super().__init__(
+            f"interrupted in epoch {start_epoch}; the last checkpoint is epoch {saved} in "
+            f"{os.path.join(out_dir, 'checkpoints')} (epoch {start_epoch} reruns from its "
+            "start, identically)"
+        )

@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import shlex
 import sys
 import typing
 from typing import Any
 
 from envs import platform as _platform  # noqa: F401  (XLA flags before JAX starts)
 from envs.registry import GYM_IDS, NAMES
+from sicm_jax.cli import RunInterrupted
 from sicm_jax.config import LEARNER_NAMES, SCHEDULES, TrainConfig
 
 ALIASES = {"algo": "method"}
@@ -173,6 +175,10 @@ def main(argv: list[str] | None = None) -> int:
             chunk_cycles=options["chunk_cycles"],
             export_policies=options["export"],
         )
+    except RunInterrupted as e:
+        command = " ".join(shlex.quote(a) for a in ["python", "-m", "sicm_jax.run", *argv])
+        print(f"{e}\nresume: {command}", file=sys.stderr)
+        return 130
     except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -31,6 +31,7 @@ from tqdm.auto import tqdm
 
 from sicm_jax import export
 from sicm_jax.checkpoint import Checkpointer
+from sicm_jax.cli import RunInterrupted
 from sicm_jax.config import TrainConfig
 from sicm_jax.experiments import held_threshold, test_rounds
 from sicm_jax.train import Trainer, TrainState, make_train
@@ -87,6 +88,27 @@ def _check_same_run(out_dir: str, config: TrainConfig, ignore: set[str] = frozen
             f"{out_dir} holds a run with a different config ({lines}); resume it with the same "
             "settings or choose another out_dir"
         )
+
+
+class _Interrupt:
+    """The first Ctrl-C (SIGINT) asks the run to stop at the next chunk boundary; a
+    second one interrupts at once. Only in the main thread (signal handlers live there)."""
+
+    def __init__(self):
+        self.requested = False
+        self._old = None
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handle)
+
+    def _handle(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+        print("\nstopping at the next chunk boundary (Ctrl-C again to abort now)", file=sys.stderr)
+
+    def restore(self) -> None:
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
 
 
 def _kill_point(epoch: int) -> str | None:
@@ -283,52 +305,68 @@ def run(
         desc=f"{config.env} {config.method} x{config.seeds}",
         dynamic_ncols=True,
     )
-    for _ in range(start, config.epochs if not stopped else start):
-        t0 = time.perf_counter()
-        parts, tests = [], []
-        for chunks in plan:  # one test round after each group of chunks
-            for n in chunks:
-                state, m = cycle_fns[n](state)
-                parts.append(m)
-                jax.block_until_ready(m)
-                bar.update(n)
-                chunks_done += 1
-                if crash_after and chunks_done >= crash_after:
-                    os._exit(3)  # simulated crash: no cleanup, nothing flushed
-            state, test = test_fn(state)
-            tests.append(test)
-        cycles = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=1), *parts)
-        tests = jax.tree.map(lambda *xs: jnp.stack(xs, axis=1), *tests)  # [seed, round]
-        state, metrics = end_fn(state, cycles, tests)
-        metrics = jax.tree.map(np.asarray, metrics)
-        row = epoch_row(metrics, time.perf_counter() - t0, config.seeds)
-        # env steps of this epoch's training episodes, all seeds, per second of wall time
-        row["env_steps_per_s"] = (
-            config.seeds * config.episodes_per_epoch * trainer.horizon / row["wall_time_s"]
-        )
-        history.append(row)
-        stopped = stop_reason(history, config)
-        if stopped:
-            row["stopped"] = stopped
-        line = json.dumps(row) + "\n"
-        kill = _kill_point(row["epoch"])
-        with open(metrics_path, "a") as f:  # metrics first, then the checkpoint (see _read_history)
-            if kill == "metrics":  # a real SIGKILL half-way through the append (tests)
-                f.write(line[: len(line) // 2])
+    if not quiet:
+        bar.set_postfix_str("compiling")
+    interrupt = _Interrupt()
+    try:
+        for _ in range(start, config.epochs if not stopped else start):
+            t0 = time.perf_counter()
+            parts, tests = [], []
+            for chunks in plan:  # one test round after each group of chunks
+                for n in chunks:
+                    state, m = cycle_fns[n](state)
+                    parts.append(m)
+                    jax.block_until_ready(m)
+                    bar.update(n)
+                    chunks_done += 1
+                    if chunks_done == 1 and not quiet:  # compiled: time the ETA from here
+                        bar.set_postfix_str("")
+                        bar.initial, bar.start_t = bar.n, bar._time()
+                    if crash_after and chunks_done >= crash_after:
+                        os._exit(3)  # simulated crash: no cleanup, nothing flushed
+                    if interrupt.requested:
+                        bar.close()
+                        ckpt.close()
+                        raise RunInterrupted(
+                            out_dir, start_epoch=len(history) + 1, saved=len(history)
+                        )
+                state, test = test_fn(state)
+                tests.append(test)
+            cycles = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=1), *parts)
+            tests = jax.tree.map(lambda *xs: jnp.stack(xs, axis=1), *tests)  # [seed, round]
+            state, metrics = end_fn(state, cycles, tests)
+            metrics = jax.tree.map(np.asarray, metrics)
+            row = epoch_row(metrics, time.perf_counter() - t0, config.seeds)
+            # env steps of this epoch's training episodes, all seeds, per second of wall time
+            row["env_steps_per_s"] = (
+                config.seeds * config.episodes_per_epoch * trainer.horizon / row["wall_time_s"]
+            )
+            history.append(row)
+            stopped = stop_reason(history, config)
+            if stopped:
+                row["stopped"] = stopped
+            line = json.dumps(row) + "\n"
+            kill = _kill_point(row["epoch"])
+            # metrics first, then the checkpoint (see _read_history)
+            with open(metrics_path, "a") as f:
+                if kill == "metrics":  # a real SIGKILL half-way through the append (tests)
+                    f.write(line[: len(line) // 2])
+                    f.flush()
+                    os.kill(os.getpid(), signal.SIGKILL)
+                f.write(line)
                 f.flush()
-                os.kill(os.getpid(), signal.SIGKILL)
-            f.write(line)
-            f.flush()
-            os.fsync(f.fileno())
-        if kill == "checkpoint":  # SIGKILL while orbax writes this epoch (tests)
-            threading.Timer(0.02, os.kill, (os.getpid(), signal.SIGKILL)).start()
-        ckpt.save(row["epoch"], state)
-        bar.set_postfix(
-            test_success=f"{row['test_success_mean']:.2f}",
-            steps_s=f"{row['env_steps_per_s']:,.0f}",
-        )
-        if stopped:
-            break
+                os.fsync(f.fileno())
+            if kill == "checkpoint":  # SIGKILL while orbax writes this epoch (tests)
+                threading.Timer(0.02, os.kill, (os.getpid(), signal.SIGKILL)).start()
+            ckpt.save(row["epoch"], state)
+            bar.set_postfix(
+                test_success=f"{row['test_success_mean']:.2f}",
+                steps_s=f"{row['env_steps_per_s']:,.0f}",
+            )
+            if stopped:
+                break
+    finally:
+        interrupt.restore()
     bar.close()
     ckpt.close()
 
@@ -340,13 +378,38 @@ def run(
             policies.append(
                 export.write(path, trainer.policy_params(seed_state), config, trainer.env)
             )
-    if quiet and history:
-        last = history[-1]
-        print(
-            f"{config.env} {config.method} seeds={config.seeds}: epoch {last['epoch']}, "
-            f"test success {last['test_success_mean']:.3f} ({out_dir})"
-            + (f"; stopped: {stopped}" if stopped else "")
-        )
-    return RunResult(
+    result = RunResult(
         out_dir=out_dir, config=config, history=history, policies=policies, stopped=stopped
     )
+    if history:
+        print(summary(result))
+    return result
+
+
+def summary(result: RunResult) -> str:
+    """What a finished run made: final and best test success per seed, where its
+    metrics, checkpoints and policies are, and the command that deploys one."""
+    from envs.registry import gym_id
+
+    c, out, last = result.config, result.out_dir, result.history[-1]
+    final = last["test_success"]
+    curves = np.array([r["test_success"] for r in result.history])  # [epoch, seed]
+    best, best_epoch = curves.max(axis=0), curves.argmax(axis=0) + 1
+    lines = [
+        f"{c.env} {c.method} seeds={c.seeds}: epoch {last['epoch']}, test success "
+        f"{last['test_success_mean']:.3f} ({out})"
+        + (f"; stopped: {result.stopped}" if result.stopped else ""),
+        "  test success per seed: final "
+        + " ".join(f"{v:.2f}" for v in final)
+        + "; best "
+        + " ".join(f"{v:.2f} (epoch {e})" for v, e in zip(best, best_epoch)),
+        f"  metrics: {os.path.join(out, 'metrics.jsonl')}; checkpoints: "
+        f"{os.path.join(out, 'checkpoints')}",
+    ]
+    if result.policies:
+        lines.append("  policies: " + ", ".join(p + ".npz/.json" for p in result.policies))
+        lines.append(
+            f"  deploy: python -m sicm_jax.deploy {result.policies[0]} "
+            f"env={gym_id(c.env)} episodes=50"
+        )
+    return "\n".join(lines)

@@ -84,7 +84,38 @@ def uninterrupted(tmp_path_factory):
     out = str(tmp_path_factory.mktemp("crash") / "whole")
     res = _run(out)
     assert res.returncode == 0, res.stderr[-3000:]
-    return out
+    return out, res.stdout
+
+
+def test_a_finished_run_says_what_it_made(uninterrupted):
+    out, stdout = uninterrupted
+    assert "test success per seed: final" in stdout and "best" in stdout
+    assert os.path.join(out, "metrics.jsonl") in stdout
+    assert os.path.join(out, "checkpoints") in stdout
+    deploy = [line for line in stdout.splitlines() if "deploy: " in line]
+    assert deploy and deploy[0].split("deploy: ")[1] == (
+        f"python -m sicm_jax.deploy {os.path.join(out, 'policy_seed0')} "
+        "env=FetchReach-v4 episodes=50"
+    )
+
+
+def test_ctrl_c_stops_at_a_chunk_boundary_says_how_to_resume_and_exits_130(uninterrupted, tmp_path):
+    out = str(tmp_path / "interrupted")
+    proc = subprocess.Popen(_cmd(out), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    metrics = os.path.join(out, "metrics.jsonl")
+    deadline = time.monotonic() + 600
+    while time.monotonic() < deadline and proc.poll() is None:
+        if os.path.exists(metrics) and _lines(metrics) >= 1:
+            break
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=600)
+    assert proc.returncode == 130, stderr[-2000:]
+    assert "interrupted in epoch 2; the last checkpoint is epoch 1" in stderr
+    assert "resume: python -m sicm_jax.run" in stderr and "Traceback" not in stderr
+    done = _run(out)  # the printed command, i.e. the same arguments
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert _rows(out) == _rows(uninterrupted[0])
 
 
 def test_sigkill_at_random_moments_and_mid_write_then_resume_is_exact(uninterrupted, tmp_path):
@@ -103,8 +134,8 @@ def test_sigkill_at_random_moments_and_mid_write_then_resume_is_exact(uninterrup
     # resume with the same command to the end
     done = _run(out)
     assert done.returncode == 0, done.stderr[-3000:]
-    assert _rows(out) == _rows(uninterrupted)
-    want, got = _policies(uninterrupted), _policies(out)
+    assert _rows(out) == _rows(uninterrupted[0])
+    want, got = _policies(uninterrupted[0]), _policies(out)
     assert want.keys() == got.keys()
     assert all(np.array_equal(want[k], got[k]) for k in want)
     assert all(np.isfinite(v).all() for v in got.values())
