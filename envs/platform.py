@@ -8,9 +8,10 @@ must run before that. Flags the user already put in XLA_FLAGS are left untouched
 
 The persistent compilation cache (~/.cache/sicm_jax/xla) saves the 10-40 s MJX
 compiles on every later run. Loading from it makes jaxlib 0.9 log a harmless
-"Target machine feature +prefer-no-gather" error per program, so XLA's C++ log level
-defaults to errors-hidden (TF_CPP_MIN_LOG_LEVEL=3) unless you set it yourself; Python
-exceptions still carry XLA's error messages.
+"Target machine feature +prefer-no-gather" error or an "Assume version compatibility"
+warning per program, so XLA's C++ log level defaults to errors-hidden
+(TF_CPP_MIN_LOG_LEVEL=3) unless you set it yourself, also when jax was imported first
+(then at run time); Python exceptions still carry XLA's error messages.
 
 Opt-outs: SICM_KEEP_XLA_FLAGS=1 leaves XLA_FLAGS alone; SICM_CPU_DEVICES=N picks the
 number of host devices; SICM_NO_COMPILATION_CACHE=1 disables the persistent cache.
@@ -59,6 +60,17 @@ def default_cpu_devices() -> int:
     return max(1, min(os.cpu_count() or 1, 8))
 
 
+def _set_cpp_log_level(level: int) -> None:
+    """XLA's C++ minimum log level, for a jaxlib loaded before us (what
+    `jax_logging_level` does; private API, so a failure only leaves the logs on)."""
+    try:
+        from jax._src.lib import utils
+
+        utils.absl_set_min_log_level(level)
+    except Exception:  # pragma: no cover - private API moved
+        pass
+
+
 def _cache_settings() -> dict[str, str]:
     cache = os.environ.get(
         "SICM_COMPILATION_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "sicm_jax", "xla")
@@ -76,8 +88,12 @@ def configure() -> None:
     Only environment variables are touched, so this imports no JAX: `sicm_jax.deploy`
     stays importable with numpy alone."""
     use_cache = os.environ.get("SICM_NO_COMPILATION_CACHE") != "1"
-    if use_cache:
-        os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")  # before jaxlib loads
+    # jax's own import sets "1" when unset, so after `import jax` a "1" is jax's default.
+    level = os.environ.get("TF_CPP_MIN_LOG_LEVEL")
+    if use_cache and (level is None or (level == "1" and "jax" in sys.modules)):
+        os.environ["TF_CPP_MIN_LOG_LEVEL"] = "3"  # read when jaxlib loads...
+        if "jaxlib" in sys.modules:  # ...which already happened: set it at run time
+            _set_cpp_log_level(3)
     if os.environ.get("SICM_KEEP_XLA_FLAGS") != "1":
         old = os.environ.get("XLA_FLAGS", "")
         new = xla_flags_with_defaults(old, default_cpu_devices())

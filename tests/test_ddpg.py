@@ -7,19 +7,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from handwritten import adam_step, batch, mlp
 
 from sicm_jax.learners import DDPG
 
 X, A, H = 5, 2, (8, 8)
 GAMMA, LR, L2 = 0.98, 1e-3, 1.0
-
-
-def mlp(p, x):
-    """flax Dense layers: x @ kernel + bias, ReLU between."""
-    layers = [p[f"Dense_{i}"] for i in range(len(p))]
-    for layer in layers[:-1]:
-        x = jnp.maximum(x @ layer["kernel"] + layer["bias"], 0.0)
-    return x @ layers[-1]["kernel"] + layers[-1]["bias"]
 
 
 def actor(p, x):
@@ -30,21 +23,8 @@ def critic(p, x, a):
     return mlp(p["params"]["MLP_0"], jnp.concatenate([x, a], -1))[:, 0]
 
 
-def adam_step(param, grad, t=1, b1=0.9, b2=0.999, eps=1e-8):
-    m = (1 - b1) * grad
-    v = (1 - b2) * grad**2
-    return param - LR * (m / (1 - b1**t)) / (np.sqrt(v / (1 - b2**t)) + eps)
-
-
 def _batch(seed=0, n=64):
-    rng = np.random.default_rng(seed)
-    return {
-        "obs": jnp.asarray(rng.normal(size=(n, X)), jnp.float32),
-        "action": jnp.asarray(rng.uniform(-1, 1, (n, A)), jnp.float32),
-        "reward": jnp.asarray(-(rng.uniform(size=n) < 0.7).astype(np.float32)),
-        "next_obs": jnp.asarray(rng.normal(size=(n, X)), jnp.float32),
-        "weight": jnp.asarray(rng.uniform(0.2, 1.0, n), jnp.float32),
-    }
+    return batch(X, A, seed, n)
 
 
 def test_one_update_matches_hand_written_losses_and_adam():

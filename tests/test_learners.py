@@ -14,6 +14,7 @@ import pytest
 from ddpg_golden import PATH as GOLDEN_PATH
 from ddpg_golden import RUNS as GOLDEN_RUNS
 from ddpg_golden import run as golden_run
+from handwritten import adam_step, adam_tree, batch, mlp
 
 from sicm_jax.config import LEARNER_DEFAULTS, METHODS, TrainConfig, preset
 from sicm_jax.learners import SAC, TD3, make
@@ -22,26 +23,8 @@ X, A, H = 5, 2, (8, 8)
 GAMMA, LR = 0.98, 1e-3
 
 
-def mlp(p, x):
-    """flax Dense layers: x @ kernel + bias, ReLU between."""
-    layers = [p[f"Dense_{i}"] for i in range(len(p))]
-    for layer in layers[:-1]:
-        x = jnp.maximum(x @ layer["kernel"] + layer["bias"], 0.0)
-    return x @ layers[-1]["kernel"] + layers[-1]["bias"]
-
-
 def q(p, x, a):
     return mlp(p["params"]["MLP_0"], jnp.concatenate([x, a], -1))[:, 0]
-
-
-def adam_step(param, grad, t=1, lr=LR, b1=0.9, b2=0.999, eps=1e-8):
-    m = (1 - b1) * grad
-    v = (1 - b2) * grad**2
-    return param - lr * (m / (1 - b1**t)) / (np.sqrt(v / (1 - b2**t)) + eps)
-
-
-def adam_tree(params, grads, lr=LR):
-    return jax.tree.map(lambda p, g: adam_step(np.asarray(p), np.asarray(g), lr=lr), params, grads)
 
 
 def assert_trees_close(got, want, rtol=1e-5, atol=1e-7):
@@ -55,14 +38,7 @@ def assert_trees_equal(a, b):
 
 
 def _batch(seed=0, n=64):
-    rng = np.random.default_rng(seed)
-    return {
-        "obs": jnp.asarray(rng.normal(size=(n, X)), jnp.float32),
-        "action": jnp.asarray(rng.uniform(-1, 1, (n, A)), jnp.float32),
-        "reward": jnp.asarray(-(rng.uniform(size=n) < 0.7).astype(np.float32)),
-        "next_obs": jnp.asarray(rng.normal(size=(n, X)), jnp.float32),
-        "weight": jnp.asarray(rng.uniform(0.2, 1.0, n), jnp.float32),
-    }
+    return batch(X, A, seed, n)
 
 
 def _scaled(tree, s):

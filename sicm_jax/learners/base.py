@@ -99,3 +99,25 @@ def gradient_step(
     keep = lambda new, old: jax.tree.map(lambda n, o: jnp.where(when, n, o), new, old)  # noqa: E731
     skipped = jnp.where(when, 1.0 - finite, 0.0)
     return keep(new_params, params), keep(new_opt, opt_state), skipped
+
+
+def twin_init(critic_net: Any, key: jax.Array, x: jax.Array, a: jax.Array) -> dict:
+    """Two independently initialised critics, {"q1", "q2"} (TD3, SAC)."""
+    k_1, k_2 = jax.random.split(key)
+    return {"q1": critic_net.init(k_1, x, a), "q2": critic_net.init(k_2, x, a)}
+
+
+def twin_q(
+    critic_net: Any, critic: dict, x: jax.Array, a: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    return critic_net.apply(critic["q1"], x, a), critic_net.apply(critic["q2"], x, a)
+
+
+def twin_critic_loss(
+    critic_net: Any, critic: dict, batch: Batch, y: jax.Array
+) -> tuple[jax.Array, tuple[jax.Array, jax.Array, jax.Array]]:
+    """Both critics regress on the same target y, weighted by PER's importance weights:
+    mean(w ((y - Q1)^2 + (y - Q2)^2)). Aux: (Q1, y - Q1, y - Q2)."""
+    q1, q2 = twin_q(critic_net, critic, batch["obs"], batch["action"])
+    td1, td2 = y - q1, y - q2
+    return jnp.mean(batch["weight"] * (td1**2 + td2**2)), (q1, td1, td2)

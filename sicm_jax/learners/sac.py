@@ -27,6 +27,9 @@ from sicm_jax.learners.base import (
     gradient_step,
     perturb,
     polyak,
+    twin_critic_loss,
+    twin_init,
+    twin_q,
 )
 from sicm_jax.networks import Critic, GaussianActor
 
@@ -88,10 +91,10 @@ class SAC:
         self.alpha_tx = optax.adam(alpha_lr)
 
     def init(self, key: jax.Array) -> SACState:
-        k_a, k_1, k_2 = jax.random.split(key, 3)
+        k_a, k_c = jax.random.split(key)
         x, a = jnp.zeros(self.obs_goal_size), jnp.zeros(self.action_size)
         actor = self.actor_net.init(k_a, x)
-        critic = {"q1": self.critic_net.init(k_1, x, a), "q2": self.critic_net.init(k_2, x, a)}
+        critic = twin_init(self.critic_net, k_c, x, a)
         log_alpha = jnp.log(jnp.asarray(self.init_alpha, jnp.float32))
         return SACState(
             actor=actor,
@@ -137,7 +140,7 @@ class SAC:
 
     # ----------------------------------------------------------- learning
     def q(self, critic: dict, x: jax.Array, a: jax.Array) -> tuple[jax.Array, jax.Array]:
-        return self.critic_net.apply(critic["q1"], x, a), self.critic_net.apply(critic["q2"], x, a)
+        return twin_q(self.critic_net, critic, x, a)
 
     def target_q(self, state: SACState, batch: Batch, key: jax.Array) -> jax.Array:
         next_a, next_logp = self.sample(state.actor, batch["next_obs"], key)
@@ -147,9 +150,7 @@ class SAC:
         return clip_target(y, self.gamma, self.clip_upper)
 
     def critic_loss(self, critic: dict, batch: Batch, y: jax.Array) -> tuple[jax.Array, tuple]:
-        q1, q2 = self.q(critic, batch["obs"], batch["action"])
-        td1, td2 = y - q1, y - q2
-        return jnp.mean(batch["weight"] * (td1**2 + td2**2)), (q1, td1, td2)
+        return twin_critic_loss(self.critic_net, critic, batch, y)
 
     def actor_loss(
         self, actor: dict, state: SACState, batch: Batch, key: jax.Array

@@ -24,6 +24,9 @@ from sicm_jax.learners.base import (
     gradient_step,
     perturb,
     polyak,
+    twin_critic_loss,
+    twin_init,
+    twin_q,
 )
 from sicm_jax.networks import Actor, Critic
 
@@ -75,10 +78,10 @@ class TD3:
         self.actor_tx, self.critic_tx = optax.adam(actor_lr), optax.adam(critic_lr)
 
     def init(self, key: jax.Array) -> TD3State:
-        k_a, k_1, k_2 = jax.random.split(key, 3)
+        k_a, k_c = jax.random.split(key)
         x, a = jnp.zeros(self.obs_goal_size), jnp.zeros(self.action_size)
         actor = self.actor_net.init(k_a, x)
-        critic = {"q1": self.critic_net.init(k_1, x, a), "q2": self.critic_net.init(k_2, x, a)}
+        critic = twin_init(self.critic_net, k_c, x, a)
         return TD3State(
             actor=actor,
             critic=critic,
@@ -98,7 +101,7 @@ class TD3:
         return state.actor
 
     def q(self, critic: dict, x: jax.Array, a: jax.Array) -> tuple[jax.Array, jax.Array]:
-        return self.critic_net.apply(critic["q1"], x, a), self.critic_net.apply(critic["q2"], x, a)
+        return twin_q(self.critic_net, critic, x, a)
 
     def target_q(self, state: TD3State, batch: Batch, key: jax.Array) -> jax.Array:
         """r + gamma min(Q1', Q2')(s', clip(pi'(s') + clip(eps, +-c), -1, 1)), clipped."""
@@ -114,10 +117,7 @@ class TD3:
         return clip_target(y, self.gamma, self.clip_upper)
 
     def critic_loss(self, critic: dict, batch: Batch, y: jax.Array) -> tuple[jax.Array, tuple]:
-        q1, q2 = self.q(critic, batch["obs"], batch["action"])
-        td1, td2 = y - q1, y - q2
-        loss = jnp.mean(batch["weight"] * (td1**2 + td2**2))
-        return loss, (q1, td1, td2)
+        return twin_critic_loss(self.critic_net, critic, batch, y)
 
     def actor_loss(self, actor: dict, critic: dict, batch: Batch) -> jax.Array:
         a = self.actor_net.apply(actor, batch["obs"])
