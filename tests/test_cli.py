@@ -75,7 +75,7 @@ def test_parse_overrides_and_aliases():
     "args,needle",
     [
         (["env=slide"], "reach, push, pick_and_place"),
-        (["algo=td3"], "ddpg_her_per_sicm"),
+        (["algo=td4_her"], "valid learners: ddpg, td3, sac"),
         (["eta=-1"], "eta must be >= 0"),
         (["epochs=0"], "epochs must be a positive integer"),
         (["etaa=0.1"], "did you mean eta"),
