@@ -8,11 +8,16 @@ from the previous epoch: a half-written checkpoint is never loaded.
 
 from __future__ import annotations
 
+import logging
 import os
+import sys
+import threading
 from typing import Any
 
 import jax
 import orbax.checkpoint as ocp
+
+from sicm_jax.cli import CheckpointWriteError
 
 
 class Checkpointer:
@@ -29,8 +34,29 @@ class Checkpointer:
         return self.manager.latest_step()
 
     def save(self, epoch: int, state: Any) -> None:
-        self.manager.save(epoch, args=ocp.args.StandardSave(state))
-        self.manager.wait_until_finished()
+        """Write epoch's checkpoint; a failed write (a full disk, a file size limit)
+        raises CheckpointWriteError, and the previous checkpoints stay the latest."""
+        # orbax's writer threads log a failed write with its traceback (absl, asyncio)
+        # before raising it: hold those back; the error below says what happened.
+        loggers = [logging.getLogger(name) for name in ("absl", "asyncio")]
+        levels = [lg.level for lg in loggers]
+        for lg in loggers:
+            lg.setLevel(logging.CRITICAL)
+        try:
+            self.manager.save(epoch, args=ocp.args.StandardSave(state))
+            self.manager.wait_until_finished()
+            for lg, level in zip(loggers, levels):
+                lg.setLevel(level)
+        except Exception as e:
+            # The loggers stay quiet, and so do orbax's writer threads as they die on
+            # their closed event loops: the run ends with the one error below.
+            threading.excepthook = lambda args: None
+            sys.unraisablehook = lambda args: None
+            reason = str(e).rsplit(": ", 1)[-1].split(" [")[0][:120]
+            raise CheckpointWriteError(
+                f"could not write the checkpoint of epoch {epoch} in {self.directory} "
+                f"({reason}): free space, then rerun the same command to resume"
+            ) from None
 
     def buffer_capacity(self, epoch: int) -> int:
         """Episode slots per worker of the replay buffer saved at `epoch` (read from the

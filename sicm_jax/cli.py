@@ -27,3 +27,7 @@ class RunInterrupted(Exception):
             f"{os.path.join(out_dir, 'checkpoints')} (epoch {start_epoch} reruns from its "
             "start, identically)"
         )
+
+
+class CheckpointWriteError(ValueError):
+    """A checkpoint could not be written (disk full, quota, size limit)."""

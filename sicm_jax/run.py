@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import os
 import shlex
 import sys
 import typing
@@ -18,7 +19,7 @@ from typing import Any
 
 from envs import platform as _platform  # noqa: F401  (XLA flags before JAX starts)
 from envs.registry import GYM_IDS, NAMES
-from sicm_jax.cli import RunInterrupted
+from sicm_jax.cli import CheckpointWriteError, RunInterrupted
 from sicm_jax.config import LEARNER_NAMES, SCHEDULES, TrainConfig
 
 ALIASES = {"algo": "method"}
@@ -182,8 +183,21 @@ def main(argv: list[str] | None = None) -> int:
     except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except CheckpointWriteError as e:
+        # Exit now: orbax's writer threads, dying on their closed event loops, would print
+        # tracebacks at a normal exit. Everything written so far is complete (fsynced).
+        print(f"error: {e}", file=sys.stderr)
+        sys.stderr.flush()
+        os._exit(2)
     except ValueError as e:  # e.g. an out_dir holding a different run
         print(f"error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # a write failed: disk full, quota, permissions
+        print(
+            f"error: {e.strerror or e} writing {e.filename or 'the run directory'}: fix it, "
+            "then rerun the same command to resume",
+            file=sys.stderr,
+        )
         return 2
     return 0
 
