@@ -20,6 +20,7 @@ CI_ARGS = [
     "schedule=ci",
     "epochs=3",
     "method=ddpg_her_per_sicm",
+    "seed=2",  # learns within the first 2 of 3 epochs, so the stop test has a threshold
     "buffer_size=20000",
     "n_cycles=6",
     "test_every=3",  # 2 test rounds per epoch, each after chunks of 2 + 1 cycles
@@ -169,7 +170,7 @@ def test_run_writes_config_metrics_checkpoints_and_policy(finished_run):
     assert cfg["per_beta_updates"] == EPOCHS * CYCLES * BATCHES
     np.testing.assert_allclose([r["per_beta"][0] for r in rows], _beta_means(3), rtol=1e-5)
     assert sorted(os.listdir(os.path.join(finished_run, "checkpoints"))) == ["2", "3"]
-    assert os.path.exists(os.path.join(finished_run, "policy_seed0.npz"))
+    assert os.path.exists(os.path.join(finished_run, "policy_seed2.npz"))
 
 
 def test_crash_mid_epoch_then_resume_equals_uninterrupted(finished_run, tmp_path):
@@ -184,8 +185,8 @@ def test_crash_mid_epoch_then_resume_equals_uninterrupted(finished_run, tmp_path
     strip = lambda r: {k: v for k, v in r.items() if k not in ("wall_time_s", "env_steps_per_s")}  # noqa: E731
     assert [strip(r) for r in _rows(out)] == [strip(r) for r in _rows(finished_run)]
     a, b = (
-        np.load(os.path.join(out, "policy_seed0.npz")),
-        np.load(os.path.join(finished_run, "policy_seed0.npz")),
+        np.load(os.path.join(out, "policy_seed2.npz")),
+        np.load(os.path.join(finished_run, "policy_seed2.npz")),
     )
     assert all(np.array_equal(a[k], b[k]) for k in a.files)
 
@@ -280,7 +281,7 @@ def test_stop_at_success_ends_a_valid_resumable_run(finished_run, tmp_path):
     }
     assert [strip(r) for r in rows] == [strip(r) for r in whole[:stop_epoch]]
     assert str(stop_epoch) in os.listdir(os.path.join(out, "checkpoints"))
-    assert os.path.exists(os.path.join(out, "policy_seed0.npz"))
+    assert os.path.exists(os.path.join(out, "policy_seed2.npz"))
     # the same command again: already stopped, nothing more runs
     again = cli(*args)
     assert again.returncode == 0 and _rows(out) == rows
