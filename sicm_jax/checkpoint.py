@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import logging
 import os
-import sys
-import threading
 from typing import Any
 
 import jax
@@ -47,11 +45,7 @@ class Checkpointer:
             self.manager.wait_until_finished()
             for lg, level in zip(loggers, levels):
                 lg.setLevel(level)
-        except Exception as e:
-            # The loggers stay quiet, and so do orbax's writer threads as they die on
-            # their closed event loops: the run ends with the one error below.
-            threading.excepthook = lambda args: None
-            sys.unraisablehook = lambda args: None
+        except Exception as e:  # the loggers stay quiet: orbax's tasks log again when collected
             reason = str(e).rsplit(": ", 1)[-1].split(" [")[0][:120]
             raise CheckpointWriteError(
                 f"could not write the checkpoint of epoch {epoch} in {self.directory} "

@@ -70,11 +70,8 @@ class TD3:
         self.gamma, self.polyak, self.action_l2 = gamma, polyak, action_l2
         self.noise_eps, self.random_eps = noise_eps, random_eps
         self.clip_upper = check_clip_upper(clip_upper)
-        self.policy_noise, self.noise_clip, self.policy_delay = (
-            policy_noise,
-            noise_clip,
-            policy_delay,
-        )
+        self.policy_noise, self.noise_clip = policy_noise, noise_clip
+        self.policy_delay = policy_delay
         self.actor_tx, self.critic_tx = optax.adam(actor_lr), optax.adam(critic_lr)
 
     def init(self, key: jax.Array) -> TD3State:
