@@ -5,6 +5,11 @@
     train = make_train(preset("ddpg_her_sicm", env="reach", schedule="small", epochs=5))
     state, metrics = jax.jit(train)(jax.random.PRNGKey(0))
 
+    # or on disk, resumable, calling back after each epoch (brax's progress_fn)
+    from sicm_jax.runner import run
+    run(preset("ddpg_her_sicm", env="reach", schedule="small", epochs=5), "runs/nb",
+        progress_fn=lambda episodes, row: print(episodes, row["test_success_mean"]))
+
 The building blocks import one by one: sicm_jax.buffer, her, per, samplers, icm, learners,
 normalizer, networks, rollout, train. Importing the package sets the XLA flags MJX
 needs and loads JAX only when a name below is first used, so `sicm_jax.deploy` works

@@ -18,14 +18,15 @@ class ArgumentParser(argparse.ArgumentParser):
 
 
 class RunInterrupted(Exception):
-    """Ctrl-C: the run stopped at a chunk boundary; its last checkpoint is `saved`."""
+    """Ctrl-C: the run stopped at a chunk boundary, after `cycle` of epoch `epoch`'s
+    cycles, and saved its state there (`out_dir/partial_epoch`)."""
 
-    def __init__(self, out_dir: str, start_epoch: int, saved: int):
-        self.out_dir, self.epoch, self.saved = out_dir, start_epoch, saved
+    def __init__(self, out_dir: str, epoch: int, cycle: int, n_cycles: int):
+        self.out_dir, self.epoch, self.cycle = out_dir, epoch, cycle
         super().__init__(
-            f"interrupted in epoch {start_epoch}; the last checkpoint is epoch {saved} in "
-            f"{os.path.join(out_dir, 'checkpoints')} (epoch {start_epoch} reruns from its "
-            "start, identically)"
+            f"interrupted in epoch {epoch} after cycle {cycle} of {n_cycles}; saved there "
+            f"({os.path.join(out_dir, 'partial_epoch')}): the same command resumes from "
+            "that cycle, identically"
         )
 
 

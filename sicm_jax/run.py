@@ -28,6 +28,7 @@ RUN_OPTIONS: dict[str, tuple[type, Any, str]] = {
     "quiet": (bool, False, "no progress bar; one summary line at the end (CI)"),
     "chunk_cycles": (int, 5, "cycles per jitted call between progress updates"),
     "export": (bool, True, "export policy_seed{k}.npz/.json at the end"),
+    "tensorboard": (bool, False, "also write TensorBoard events to out_dir/tensorboard"),
 }
 HELP = {
     "env": f"task: {', '.join(NAMES)} (or {', '.join(GYM_IDS)})",
@@ -175,6 +176,7 @@ def main(argv: list[str] | None = None) -> int:
             quiet=options["quiet"],
             chunk_cycles=options["chunk_cycles"],
             export_policies=options["export"],
+            tensorboard=options["tensorboard"],
         )
     except RunInterrupted as e:
         command = " ".join(shlex.quote(a) for a in ["python", "-m", "sicm_jax.run", *argv])

@@ -10,6 +10,8 @@ Layout of `out_dir`:
                        training episodes before each; `stopped` (last line) says why a
                        run with stop_at_success ended
     checkpoints/       orbax steps, one per epoch (the last two are kept)
+    partial_epoch/     Ctrl-C's checkpoint inside an epoch, until that epoch is saved
+    tensorboard/       TensorBoard events mirroring metrics.jsonl (tensorboard=true)
     policy_seed{k}.npz/.json   exported actor + normaliser per seed (sicm_jax.export)
 """
 
@@ -22,6 +24,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -30,10 +33,11 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from sicm_jax import export
-from sicm_jax.checkpoint import Checkpointer
+from sicm_jax.checkpoint import Checkpointer, PartialEpoch
 from sicm_jax.cli import RunInterrupted
 from sicm_jax.config import TrainConfig
 from sicm_jax.experiments import held_threshold, test_rounds
+from sicm_jax.tensorboard_log import TensorBoardLog
 from sicm_jax.train import Trainer, TrainState, make_train
 
 # Fault injection for the resume tests: exit abruptly after this many cycle chunks.
@@ -241,10 +245,17 @@ def run(
     quiet: bool = False,
     chunk_cycles: int = 5,
     export_policies: bool = True,
+    tensorboard: bool = False,
+    progress_fn: Callable[[int, dict[str, Any]], None] | None = None,
 ) -> RunResult:
     """Train (or resume) `config` in `out_dir`. Deterministic given the config's seed:
     a run interrupted at any point and re-run with the same arguments ends in the same
-    state as an uninterrupted one."""
+    state as an uninterrupted one.
+
+    `tensorboard`: also write TensorBoard events (`out_dir/tensorboard`).
+    `progress_fn(episodes, row)`: called after each epoch is saved, with its training
+    episodes so far and its metrics.jsonl row (brax's `progress_fn(num_steps, metrics)`);
+    on resume, first once per epoch already run, so a live plot shows the whole run."""
     config = config.resolve()
     devices = len(jax.devices())
     if config.n_workers > devices:  # before anything is written
@@ -273,7 +284,37 @@ def run(
     metrics_path = os.path.join(out_dir, "metrics.jsonl")
     trainer = make_train(config).trainer
 
-    if start:
+    history = _read_history(metrics_path, start)
+    stopped = stop_reason(history, config)
+    if stopped and "stopped" not in history[-1]:
+        history[-1]["stopped"] = stopped
+    _write_history(metrics_path, history)
+
+    partial = PartialEpoch(os.path.join(out_dir, "partial_epoch"))
+    chunk = max(1, min(chunk_cycles, config.test_every))
+    resume_at = partial.position()
+    if resume_at is not None and (
+        resume_at.get("epoch") != start + 1
+        or resume_at.get("chunk_cycles") != chunk
+        or stopped
+        or start >= config.epochs
+    ):  # older than the last epoch checkpoint, cut into other chunks, or not to run
+        partial.clear()
+        resume_at = None
+    parts0: list = []
+    tests0: list = []
+    if resume_at is not None:  # Ctrl-C saved the state inside epoch start + 1
+        saved = resume_at["capacity"]
+        if saved > trainer.local_capacity:  # epochs lowered since: keep the allocation
+            trainer = Trainer(config, trainer.env, capacity=saved)
+        like = (
+            trainer
+            if saved == trainer.local_capacity
+            else Trainer(config, trainer.env, capacity=saved)
+        )
+        state, parts0, tests0 = partial.restore(like.init_seeds())
+        state = trainer.grow(state)
+    elif start:
         saved = ckpt.buffer_capacity(start)
         if saved > trainer.local_capacity:  # epochs lowered since: keep the allocation
             trainer = Trainer(config, trainer.env, capacity=saved)
@@ -281,25 +322,31 @@ def run(
         state = trainer.grow(_restore(trainer, ckpt, start))
     else:
         state = trainer.init_seeds()
-    history = _read_history(metrics_path, start)
-    stopped = stop_reason(history, config)
-    if stopped and "stopped" not in history[-1]:
-        history[-1]["stopped"] = stopped
-    _write_history(metrics_path, history)
+    if resume_at is not None:
+        print(
+            f"resuming {out_dir} in epoch {start + 1} after cycle {resume_at['cycles']} of "
+            f"{config.n_cycles} (the checkpoint Ctrl-C saved)",
+            file=sys.stderr,
+        )
+    elif start and not stopped and start < config.epochs:
+        print(f"resuming {out_dir} after epoch {start}", file=sys.stderr)
+    board = TensorBoardLog(out_dir, history, config.seed) if tensorboard else None
+    if progress_fn is not None:
+        for row in history:
+            progress_fn(row["episodes"], row)
 
-    plan = epoch_plan(
-        config.n_cycles, config.test_every, max(1, min(chunk_cycles, config.test_every))
-    )
+    plan = epoch_plan(config.n_cycles, config.test_every, chunk)
     sizes = {n for chunks in plan for n in chunks}
     cycle_fns = {n: jax.jit(jax.vmap(lambda s, n=n: trainer.cycles(s, n))) for n in sizes}
     test_fn = jax.jit(jax.vmap(trainer.test))
     end_fn = jax.jit(jax.vmap(trainer.end_epoch))
     crash_after = int(os.environ.get(CRASH_ENV, "0"))
     chunks_done = 0
+    skip = resume_at["chunks"] if resume_at else 0
 
     bar = tqdm(
         total=config.epochs * config.n_cycles,
-        initial=start * config.n_cycles,
+        initial=start * config.n_cycles + sum([n for chunks in plan for n in chunks][:skip]),
         disable=quiet,
         unit="cycle",
         desc=f"{config.env} {config.method} x{config.seeds}",
@@ -309,11 +356,18 @@ def run(
         bar.set_postfix_str("compiling")
     interrupt = _Interrupt()
     try:
-        for _ in range(start, config.epochs if not stopped else start):
+        for epoch in range(start + 1, (config.epochs if not stopped else start) + 1):
             t0 = time.perf_counter()
-            parts, tests = [], []
-            for chunks in plan:  # one test round after each group of chunks
+            if epoch == start + 1 and resume_at is not None:
+                parts, tests, wall0 = parts0, tests0, resume_at["wall_time_s"]
+            else:
+                parts, tests, wall0, skip = [], [], 0.0, 0
+            index = 0  # of the chunk in this epoch
+            for r, chunks in enumerate(plan):  # one test round after each group of chunks
                 for n in chunks:
+                    index += 1
+                    if index <= skip:  # ran before the Ctrl-C this run resumes from
+                        continue
                     state, m = cycle_fns[n](state)
                     parts.append(m)
                     jax.block_until_ready(m)
@@ -327,16 +381,26 @@ def run(
                     if interrupt.requested:
                         bar.close()
                         ckpt.close()
-                        raise RunInterrupted(
-                            out_dir, start_epoch=len(history) + 1, saved=len(history)
-                        )
+                        done = sum([k for group in plan for k in group][:index])
+                        position = {
+                            "epoch": epoch,
+                            "chunks": index,
+                            "cycles": done,
+                            "tests": len(tests),
+                            "wall_time_s": wall0 + time.perf_counter() - t0,
+                            "chunk_cycles": chunk,
+                        }
+                        partial.save(position, state, parts, tests)
+                        raise RunInterrupted(out_dir, epoch, done, config.n_cycles)
+                if r < len(tests):  # this round's test ran before the Ctrl-C
+                    continue
                 state, test = test_fn(state)
                 tests.append(test)
             cycles = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=1), *parts)
             tests = jax.tree.map(lambda *xs: jnp.stack(xs, axis=1), *tests)  # [seed, round]
             state, metrics = end_fn(state, cycles, tests)
             metrics = jax.tree.map(np.asarray, metrics)
-            row = epoch_row(metrics, time.perf_counter() - t0, config.seeds)
+            row = epoch_row(metrics, wall0 + time.perf_counter() - t0, config.seeds)
             # env steps of this epoch's training episodes, all seeds, per second of wall time
             row["env_steps_per_s"] = (
                 config.seeds * config.episodes_per_epoch * trainer.horizon / row["wall_time_s"]
@@ -359,14 +423,21 @@ def run(
             if kill == "checkpoint":  # SIGKILL while orbax writes this epoch (tests)
                 threading.Timer(0.02, os.kill, (os.getpid(), signal.SIGKILL)).start()
             ckpt.save(row["epoch"], state)
+            partial.clear()
+            if board is not None:
+                board.write(row)
             bar.set_postfix(
                 test_success=f"{row['test_success_mean']:.2f}",
                 steps_s=f"{row['env_steps_per_s']:,.0f}",
             )
+            if progress_fn is not None:
+                progress_fn(row["episodes"], row)
             if stopped:
                 break
     finally:
         interrupt.restore()
+        if board is not None:
+            board.close()
     bar.close()
     ckpt.close()
 

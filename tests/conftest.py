@@ -90,7 +90,8 @@ def task(request) -> str:
 @pytest.fixture(scope="session")
 def reach_run(tmp_path_factory):
     """One CLI-equivalent DDPG+HER run on Reach (400 episodes, 2 device workers when the
-    host has them), shared by the learning, export and deployment tests."""
+    host has them), with TensorBoard events and a progress_fn recording its calls,
+    shared by the learning, logging, export and deployment tests: (result, out, calls)."""
     from sicm_jax import preset
     from sicm_jax.runner import run
 
@@ -99,4 +100,12 @@ def reach_run(tmp_path_factory):
         "ddpg_her", env="reach", schedule="small", epochs=5, buffer_size=100_000, n_workers=workers
     )
     out = str(tmp_path_factory.mktemp("reach_run") / "ddpg_her")
-    return run(config, out, quiet=True), out
+    calls = []
+    result = run(
+        config,
+        out,
+        quiet=True,
+        tensorboard=True,
+        progress_fn=lambda episodes, row: calls.append((episodes, row)),
+    )
+    return result, out, calls

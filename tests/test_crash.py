@@ -1,12 +1,16 @@
 """Crash consistency (issue #11): a real training subprocess is SIGKILLed at random
 moments, during a metrics append and during a checkpoint write, and resumed with the
 same command each time. The final metrics (wall times aside) and exported policies are
-bit-identical to an uninterrupted run's. Multi-seed, PER + S-ICM, 2 workers."""
+bit-identical to an uninterrupted run's, and its TensorBoard events hold every epoch once.
+Ctrl-C saves the state at the chunk boundary where it stops, inside the epoch, and the
+same command resumes from there. Multi-seed, PER + S-ICM, 2 workers."""
 
 from __future__ import annotations
 
+import glob
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -14,6 +18,7 @@ import time
 
 import numpy as np
 import pytest
+from handwritten import read_scalars
 
 ARGS = [
     "env=reach",
@@ -27,6 +32,7 @@ ARGS = [
     "chunk_cycles=1",
     "buffer_size=20000",
     "quiet=true",
+    "tensorboard=true",
 ]
 TIMING = ("wall_time_s", "env_steps_per_s")
 
@@ -99,7 +105,9 @@ def test_a_finished_run_says_what_it_made(uninterrupted):
     )
 
 
-def test_ctrl_c_stops_at_a_chunk_boundary_says_how_to_resume_and_exits_130(uninterrupted, tmp_path):
+def test_ctrl_c_saves_inside_the_epoch_says_how_to_resume_exits_130_and_resumes_there(
+    uninterrupted, tmp_path
+):
     out = str(tmp_path / "interrupted")
     proc = subprocess.Popen(_cmd(out), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     metrics = os.path.join(out, "metrics.jsonl")
@@ -111,11 +119,35 @@ def test_ctrl_c_stops_at_a_chunk_boundary_says_how_to_resume_and_exits_130(unint
     proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=600)
     assert proc.returncode == 130, stderr[-2000:]
-    assert "interrupted in epoch 2; the last checkpoint is epoch 1" in stderr
+    stop = re.search(r"interrupted in epoch 2 after cycle (\d) of 4; saved there", stderr)
+    assert stop, stderr[-2000:]
     assert "resume: python -m sicm_jax.run" in stderr and "Traceback" not in stderr
+    with open(os.path.join(out, "partial_epoch", "position.json")) as f:
+        assert json.load(f)["cycles"] == int(stop.group(1))
+    assert _lines(metrics) == 1
     done = _run(out)  # the printed command, i.e. the same arguments
     assert done.returncode == 0, done.stderr[-3000:]
+    assert f"in epoch 2 after cycle {stop.group(1)} of 4" in done.stderr  # resumed there
+    assert not os.path.exists(os.path.join(out, "partial_epoch"))
     assert _rows(out) == _rows(uninterrupted[0])
+    want, got = _policies(uninterrupted[0]), _policies(out)
+    assert all(np.array_equal(want[k], got[k]) for k in want)
+
+
+def _events_mirror_metrics(out: str) -> None:
+    (events,) = glob.glob(os.path.join(out, "tensorboard", "events.out.tfevents.*"))
+    points = [(tag, step) for tag, step, _ in read_scalars(events)]
+    assert len(points) == len(set(points))  # no epoch twice after the resumes
+    got = {(tag, step): v for tag, step, v in read_scalars(events)}
+    rows = _rows(out)
+    assert sorted({s for t, s in points if t == "train/critic_loss"}) == [
+        r["episodes"] for r in rows
+    ]
+    for row in rows:
+        for test in row["tests"]:
+            assert got["test_success/mean", test["episodes"]] == pytest.approx(
+                np.mean(test["test_success"]), abs=1e-6
+            )
 
 
 def test_sigkill_at_random_moments_and_mid_write_then_resume_is_exact(uninterrupted, tmp_path):
@@ -139,3 +171,4 @@ def test_sigkill_at_random_moments_and_mid_write_then_resume_is_exact(uninterrup
     assert want.keys() == got.keys()
     assert all(np.array_equal(want[k], got[k]) for k in want)
     assert all(np.isfinite(v).all() for v in got.values())
+    _events_mirror_metrics(out)

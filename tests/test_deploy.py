@@ -18,7 +18,7 @@ from sicm_jax.deploy import FORMAT_VERSION, Policy, PolicyFormatError
 
 
 def test_policy_matches_the_jax_actor(reach_run):
-    result, out = reach_run
+    result, out, _ = reach_run
     from sicm_jax.runner import load_state
     from sicm_jax.train import make_train
 
@@ -43,7 +43,7 @@ def test_policy_matches_the_jax_actor(reach_run):
 
 
 def test_deploy_imports_with_numpy_alone(reach_run):
-    _, out = reach_run
+    _, out, _ = reach_run
     code = (
         "import sys\n"
         "class Block:\n"
@@ -63,7 +63,7 @@ def test_deploy_imports_with_numpy_alone(reach_run):
 
 
 def test_mjx_trained_policy_solves_gymnasium_fetchreach(reach_run):
-    _, out = reach_run
+    _, out, _ = reach_run
     res = subprocess.run(
         [
             sys.executable,
@@ -83,14 +83,14 @@ def test_mjx_trained_policy_solves_gymnasium_fetchreach(reach_run):
 
 
 def test_robot_loop_example_with_frame_transforms(reach_run):
-    _, out = reach_run
+    _, out, _ = reach_run
     from sicm_jax.examples import robot_loop
 
     assert robot_loop.run(os.path.join(out, "policy_seed0"), episodes=10) >= 0.9
 
 
 def test_export_command_from_checkpoint(reach_run):
-    _, out = reach_run
+    _, out, _ = reach_run
     res = subprocess.run(
         [sys.executable, "-m", "sicm_jax.export", out, "--out", os.path.join(out, "again")],
         capture_output=True,
@@ -111,7 +111,7 @@ def test_export_command_from_checkpoint(reach_run):
 
 
 def test_files_are_plain_and_bad_files_fail_clearly(reach_run, tmp_path):
-    _, out = reach_run
+    _, out, _ = reach_run
     base = os.path.join(out, "policy_seed0")
     with np.load(base + ".npz", allow_pickle=False) as z:  # no pickled objects inside
         assert all(z[k].dtype == np.float32 for k in z.files)
@@ -146,7 +146,7 @@ def test_files_are_plain_and_bad_files_fail_clearly(reach_run, tmp_path):
 
 
 def test_plot_draws_learning_curves(reach_run, tmp_path):
-    _, out = reach_run
+    _, out, _ = reach_run
     png = str(tmp_path / "curves.png")
     res = subprocess.run(
         [sys.executable, "-m", "sicm_jax.plot", out, "--out", png],

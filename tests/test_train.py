@@ -6,10 +6,12 @@ use 5 epochs x 80 episodes (the 'small' schedule) and require >= 90% test succes
 from __future__ import annotations
 
 import functools
+import os
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from sicm_jax import make_train, preset, seed_keys
 
@@ -58,7 +60,7 @@ def test_vmapped_seeds_are_independent_and_match_separate_runs():
 
 
 def test_her_solves_reach_on_two_device_workers(reach_run):
-    result, out = reach_run
+    result, out, _ = reach_run
     success = [r["test_success_mean"] for r in result.history]
     assert len(success) == EPOCHS and max(success[-2:]) >= 0.9, success
     if result.config.n_workers > 1:  # parameters stayed identical on both devices
@@ -72,6 +74,40 @@ def test_her_solves_reach_on_two_device_workers(reach_run):
         )
         buffers = [np.asarray(s.data) for s in state.buffer.data.obs.addressable_shards]
         assert not np.array_equal(buffers[0], buffers[1])  # each worker its own episodes
+
+
+def test_progress_fn_and_tensorboard_mirror_the_metrics_file(reach_run):
+    """progress_fn(episodes, row) once per epoch with metrics.jsonl's row; the event file
+    (read by a hand-written TFRecord/protobuf reader) holds every test round's success
+    per seed and its mean, and each epoch's mean losses, at training episodes."""
+    import glob
+    import json
+
+    from handwritten import read_scalars
+
+    result, out, calls = reach_run
+    with open(os.path.join(out, "metrics.jsonl")) as f:
+        rows = [json.loads(line) for line in f]
+    assert [e for e, _ in calls] == [r["episodes"] for r in rows] == [80 * k for k in range(1, 6)]
+    assert [row for _, row in calls] == rows == result.history
+
+    (events,) = glob.glob(os.path.join(out, "tensorboard", "events.out.tfevents.*"))
+    scalars = {}
+    for tag, step, value in read_scalars(events):
+        assert (tag, step) not in scalars, (tag, step)  # each point once
+        scalars[tag, step] = value
+    seeds = range(result.config.seed, result.config.seed + result.config.seeds)
+    for row in rows:
+        for test in row["tests"]:
+            success = test["test_success"]
+            got = scalars["test_success/mean", test["episodes"]]
+            assert got == pytest.approx(np.mean(success), abs=1e-6)
+            for k, s in zip(seeds, success):
+                assert scalars[f"test_success/seed{k}", test["episodes"]] == pytest.approx(s)
+        for key in ("critic_loss", "actor_loss", "q_mean"):
+            got = scalars[f"train/{key}", row["episodes"]]
+            assert got == pytest.approx(np.mean(row[key]), rel=1e-6)
+        assert scalars["perf/wall_time_s", row["episodes"]] == pytest.approx(row["wall_time_s"])
 
 
 def test_her_sicm_solves_reach():
