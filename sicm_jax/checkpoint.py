@@ -1,5 +1,7 @@
 """Checkpoints with orbax-checkpoint: the whole training state (learner, S-ICM, buffers,
-sum-trees, normalisers, PRNG keys), one step per finished epoch.
+sum-trees, normalisers, PRNG keys), one step per finished epoch. A run keeps the last
+`keep` epochs plus its best by test success, so a 200-epoch run does not fill the disk
+and its best policy can still be exported (`sicm_jax.export DIR --epoch E`).
 
 Orbax writes each step into a temporary directory and renames it only once complete,
 and `latest_step` lists complete steps only, so a run killed while saving resumes
@@ -15,7 +17,11 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 import shutil
+import sys
+import tempfile
+import time
 from typing import Any
 
 import jax
@@ -31,39 +37,98 @@ def _buffer_capacity(meta: Any) -> int:
     return int(tree["buffer"]["data"]["obs"].shape[-3])
 
 
+CLOSED_LOOP = re.compile(
+    r"Traceback \(most recent call last\):\n(?:  .*\n)*RuntimeError: Event loop is closed\n"
+)
+
+
+class _CapturedStderr:
+    """File descriptor 2 redirected to a temporary file while orbax writes. When a
+    write fails (disk full, a file size limit), orbax's event loop closes while
+    tensorstore's other writes are in flight; as those finish, tensorstore calls back
+    into the closed loop and prints a bare "Event loop is closed" traceback from C++,
+    one per write, which no logger or hook can hold back. Everything else is replayed."""
+
+    def __enter__(self) -> _CapturedStderr:
+        sys.stderr.flush()
+        self._file = tempfile.TemporaryFile()
+        self._saved = os.dup(2)
+        os.dup2(self._file.fileno(), 2)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        sys.stderr.flush()
+        os.dup2(self._saved, 2)
+        os.close(self._saved)
+
+    def replay(self, drop_closed_loop_tracebacks: bool) -> None:
+        self._file.seek(0)
+        text = self._file.read().decode(errors="replace")
+        self._file.close()
+        if drop_closed_loop_tracebacks:
+            text = CLOSED_LOOP.sub("", text)
+        if text:
+            sys.stderr.write(text)
+            sys.stderr.flush()
+
+
+def best_epoch(history: list[dict[str, Any]]) -> int | None:
+    """The epoch with the highest mean test success (the later one of a tie: more
+    training at the same measured success)."""
+    if not history:
+        return None
+    return max(history, key=lambda r: (r["test_success_mean"], r["epoch"]))["epoch"]
+
+
 class Checkpointer:
-    def __init__(self, directory: str, max_to_keep: int = 2):
+    def __init__(self, directory: str, keep: int = 2):
+        if keep < 1:
+            raise ValueError(f"keep_checkpoints must be >= 1, got {keep}")
         self.directory = os.path.abspath(directory)
+        self.keep = keep
         self.manager = ocp.CheckpointManager(
             self.directory,
-            options=ocp.CheckpointManagerOptions(
-                max_to_keep=max_to_keep, create=True, enable_async_checkpointing=False
-            ),
+            options=ocp.CheckpointManagerOptions(create=True, enable_async_checkpointing=False),
         )
 
     def latest_epoch(self) -> int | None:
         return self.manager.latest_step()
 
-    def save(self, epoch: int, state: Any) -> None:
-        """Write epoch's checkpoint; a failed write (a full disk, a file size limit)
-        raises CheckpointWriteError, and the previous checkpoints stay the latest."""
+    def epochs(self) -> list[int]:
+        """The complete checkpoints on disk."""
+        return sorted(self.manager.all_steps())
+
+    def save(self, epoch: int, state: Any, best: int | None = None) -> None:
+        """Write epoch's checkpoint, then delete all but the last `keep` and `best`; a
+        failed write (a full disk, a file size limit) raises CheckpointWriteError, and
+        the previous checkpoints stay the latest."""
         # orbax's writer threads log a failed write with its traceback (absl, asyncio)
         # before raising it: hold those back; the error below says what happened.
         loggers = [logging.getLogger(name) for name in ("absl", "asyncio")]
         levels = [lg.level for lg in loggers]
         for lg in loggers:
             lg.setLevel(logging.CRITICAL)
-        try:
-            self.manager.save(epoch, args=ocp.args.StandardSave(state))
-            self.manager.wait_until_finished()
-            for lg, level in zip(loggers, levels):
-                lg.setLevel(level)
-        except Exception as e:  # the loggers stay quiet: orbax's tasks log again when collected
-            reason = str(e).rsplit(": ", 1)[-1].split(" [")[0][:120]
+        with _CapturedStderr() as captured:
+            try:
+                self.manager.save(epoch, args=ocp.args.StandardSave(state))
+                self.manager.wait_until_finished()
+                failure = None
+            except Exception as e:  # the loggers stay quiet: orbax's tasks log when collected
+                failure = str(e).rsplit(": ", 1)[-1].split(" [")[0][:120]
+                time.sleep(0.5)  # the writes still in flight fail and call back meanwhile
+        captured.replay(drop_closed_loop_tracebacks=failure is not None)
+        if failure is not None:
             raise CheckpointWriteError(
                 f"could not write the checkpoint of epoch {epoch} in {self.directory} "
-                f"({reason}): free space, then rerun the same command to resume"
-            ) from None
+                f"({failure}): free space, then rerun the same command to resume"
+            )
+        for lg, level in zip(loggers, levels):
+            lg.setLevel(level)
+        steps = self.epochs()
+        wanted = set(steps[-self.keep :]) | ({best} if best is not None else set())
+        for step in steps:
+            if step not in wanted:
+                self.manager.delete(step)
 
     def buffer_capacity(self, epoch: int) -> int:
         """Episode slots per worker of the replay buffer saved at `epoch` (read from the

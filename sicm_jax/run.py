@@ -28,6 +28,11 @@ RUN_OPTIONS: dict[str, tuple[type, Any, str]] = {
     "quiet": (bool, False, "no progress bar; one summary line at the end (CI)"),
     "chunk_cycles": (int, 5, "cycles per jitted call between progress updates"),
     "export": (bool, True, "export policy_seed{k}.npz/.json at the end"),
+    "keep_checkpoints": (
+        int,
+        2,
+        "epochs' checkpoints kept, the last ones, besides the best by test",
+    ),
     "tensorboard": (bool, False, "also write TensorBoard events to out_dir/tensorboard"),
 }
 HELP = {
@@ -146,6 +151,8 @@ def parse(argv: list[str]) -> tuple[TrainConfig, dict[str, Any]]:
         options["out_dir"] = f"runs/{config.env}_{config.method}_seed{config.seed}{seeds}"
     if options["chunk_cycles"] < 1:
         raise UsageError("chunk_cycles must be >= 1")
+    if options["keep_checkpoints"] < 1:
+        raise UsageError("keep_checkpoints must be >= 1 (the last checkpoint is what resumes)")
     return config, options
 
 
@@ -176,6 +183,7 @@ def main(argv: list[str] | None = None) -> int:
             quiet=options["quiet"],
             chunk_cycles=options["chunk_cycles"],
             export_policies=options["export"],
+            keep_checkpoints=options["keep_checkpoints"],
             tensorboard=options["tensorboard"],
         )
     except RunInterrupted as e:

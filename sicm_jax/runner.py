@@ -9,7 +9,8 @@ Layout of `out_dir`:
                        lists the epoch's test rounds (one per test_every cycles) with the
                        training episodes before each; `stopped` (last line) says why a
                        run with stop_at_success ended
-    checkpoints/       orbax steps, one per epoch (the last two are kept)
+    checkpoints/       orbax steps, one per epoch: the last keep_checkpoints (2) and the
+                       best by mean test success are kept
     partial_epoch/     Ctrl-C's checkpoint inside an epoch, until that epoch is saved
     tensorboard/       TensorBoard events mirroring metrics.jsonl (tensorboard=true)
     policy_seed{k}.npz/.json   exported actor + normaliser per seed (sicm_jax.export)
@@ -33,7 +34,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from sicm_jax import export
-from sicm_jax.checkpoint import Checkpointer, PartialEpoch
+from sicm_jax.checkpoint import Checkpointer, PartialEpoch, best_epoch
 from sicm_jax.cli import RunInterrupted
 from sicm_jax.config import TrainConfig
 from sicm_jax.experiments import held_threshold, test_rounds
@@ -245,6 +246,7 @@ def run(
     quiet: bool = False,
     chunk_cycles: int = 5,
     export_policies: bool = True,
+    keep_checkpoints: int = 2,
     tensorboard: bool = False,
     progress_fn: Callable[[int, dict[str, Any]], None] | None = None,
 ) -> RunResult:
@@ -252,6 +254,7 @@ def run(
     a run interrupted at any point and re-run with the same arguments ends in the same
     state as an uninterrupted one.
 
+    `keep_checkpoints`: epochs kept on disk, the last ones, besides the best by test.
     `tensorboard`: also write TensorBoard events (`out_dir/tensorboard`).
     `progress_fn(episodes, row)`: called after each epoch is saved, with its training
     episodes so far and its metrics.jsonl row (brax's `progress_fn(num_steps, metrics)`);
@@ -271,7 +274,7 @@ def run(
         raise ValueError(f"cannot create out_dir {out_dir}: {e.strerror}") from None
     if not os.access(out_dir, os.W_OK):
         raise ValueError(f"out_dir {out_dir} is not writable")
-    ckpt = Checkpointer(os.path.join(out_dir, "checkpoints"))
+    ckpt = Checkpointer(os.path.join(out_dir, "checkpoints"), keep=keep_checkpoints)
     start = ckpt.latest_epoch() or 0
     config = pin_start(config, out_dir, resuming=start > 0)
     try:
@@ -422,7 +425,7 @@ def run(
                 os.fsync(f.fileno())
             if kill == "checkpoint":  # SIGKILL while orbax writes this epoch (tests)
                 threading.Timer(0.02, os.kill, (os.getpid(), signal.SIGKILL)).start()
-            ckpt.save(row["epoch"], state)
+            ckpt.save(row["epoch"], state, best=best_epoch(history))
             partial.clear()
             if board is not None:
                 board.write(row)

@@ -126,6 +126,11 @@ def _build_cases(tmp: str) -> list[tuple[str, list[str], str]]:
         ("run-not-int", run + ["epochs=abc", f"out_dir={out}"], "epochs must be an integer"),
         ("run-float-seeds", run + ["seeds=1.5", f"out_dir={out}"], "seeds must be an integer"),
         ("run-zero-epochs", run + ["epochs=0", f"out_dir={out}"], "epochs must be a positive"),
+        (
+            "run-keep-no-checkpoint",
+            run + ["keep_checkpoints=0", f"out_dir={out}"],
+            "keep_checkpoints must be >= 1",
+        ),
         ("run-negative-seed", run + ["seed=-1", f"out_dir={out}"], "seed must be an integer in"),
         (
             "run-huge-seed",

@@ -11,6 +11,7 @@ import glob
 import json
 import os
 import re
+import resource
 import signal
 import subprocess
 import sys
@@ -134,6 +135,72 @@ def test_ctrl_c_saves_inside_the_epoch_says_how_to_resume_exits_130_and_resumes_
     assert all(np.array_equal(want[k], got[k]) for k in want)
 
 
+def test_a_full_disk_ends_with_one_line_and_the_same_command_resumes(uninterrupted, tmp_path):
+    """A disk that fills during the first checkpoint, simulated by a file size limit
+    (RLIMIT_FSIZE: writes past it fail with EFBIG, as ENOSPC would): exit code 2 and one
+    line naming the checkpoint and what to do, no traceback from orbax's writer threads;
+    the metrics line already written is dropped on resume, which then ends exactly
+    where the uninterrupted run does."""
+    out = str(tmp_path / "full")
+    limit = 256 * 1024  # per file: config.json, a metrics line and events fit, a checkpoint not
+    # TF_CPP_MIN_LOG_LEVEL=1 is jax's own default, set when this process imported it,
+    # not a user's choice; the child reads the compilation cache but writes no entry
+    # (a write cut at the limit would leave a truncated one behind).
+    env = {k: v for k, v in os.environ.items() if k != "TF_CPP_MIN_LOG_LEVEL"}
+    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "1e9"
+    full = subprocess.run(
+        _cmd(out),
+        capture_output=True,
+        text=True,
+        timeout=900,
+        env=env,
+        preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit)),
+    )
+    lines = [line for line in full.stderr.splitlines() if line.strip()]
+    assert full.returncode == 2 and len(lines) == 1, full.stderr[-3000:]
+    assert "could not write the checkpoint of epoch 1" in lines[0] and "File too large" in lines[0]
+    assert "rerun the same command to resume" in lines[0]
+    assert _lines(os.path.join(out, "metrics.jsonl")) == 1  # written before the checkpoint
+    assert not any(d.isdigit() for d in os.listdir(os.path.join(out, "checkpoints")))
+    done = _run(out)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert _rows(out) == _rows(uninterrupted[0])
+    want, got = _policies(uninterrupted[0]), _policies(out)
+    assert all(np.array_equal(want[k], got[k]) for k in want)
+
+
+def _kept_the_last_and_the_best(out: str) -> None:
+    """After the kills and resumes: epochs 3, 4 (keep_checkpoints=2) and the best."""
+    rows = _rows(out)
+    success = np.array([r["test_success_mean"] for r in rows])
+    best = int(np.flatnonzero(success == success.max())[-1]) + 1  # a tie: the later
+    kept = {int(d) for d in os.listdir(os.path.join(out, "checkpoints")) if d.isdigit()}
+    assert kept == {3, 4, best}, (kept, success)
+
+
+def test_checkpoints_keep_the_last_k_and_the_best_by_test(tmp_path):
+    """Real orbax writes of tiny states: after every save, what is on disk is the last
+    `keep` epochs and the best so far (a tie: the later epoch), and the best restores."""
+    from sicm_jax.checkpoint import Checkpointer, best_epoch
+
+    scores = [0.1, 0.9, 0.3, 0.2, 0.9, 0.4, 0.1, 0.0]
+    for keep in (1, 2, 3):
+        ckpt = Checkpointer(str(tmp_path / f"keep{keep}"), keep=keep)
+        history = []
+        for epoch, score in enumerate(scores, start=1):
+            history.append({"epoch": epoch, "test_success_mean": score})
+            state = {"w": np.full(4, epoch, np.float32)}
+            ckpt.save(epoch, state, best=best_epoch(history))
+            seen = np.array(scores[:epoch])
+            best = int(np.flatnonzero(seen == seen.max())[-1]) + 1
+            want = set(range(max(1, epoch - keep + 1), epoch + 1)) | {best}
+            assert set(ckpt.epochs()) == want, (keep, epoch, ckpt.epochs())
+            assert ckpt.latest_epoch() == epoch
+        restored = ckpt.restore(5, {"w": np.zeros(4, np.float32)})
+        assert np.array_equal(np.asarray(restored["w"]), np.full(4, 5, np.float32))
+        ckpt.close()
+
+
 def _events_mirror_metrics(out: str) -> None:
     (events,) = glob.glob(os.path.join(out, "tensorboard", "events.out.tfevents.*"))
     points = [(tag, step) for tag, step, _ in read_scalars(events)]
@@ -172,3 +239,4 @@ def test_sigkill_at_random_moments_and_mid_write_then_resume_is_exact(uninterrup
     assert all(np.array_equal(want[k], got[k]) for k in want)
     assert all(np.isfinite(v).all() for v in got.values())
     _events_mirror_metrics(out)
+    _kept_the_last_and_the_best(out)
