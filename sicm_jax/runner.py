@@ -44,6 +44,8 @@ from sicm_jax.train import Trainer, TrainState, make_train
 # Fault injection for the resume tests: exit abruptly after this many cycle chunks.
 CRASH_ENV = "SICM_CRASH_AFTER_CHUNKS"
 KILL_ENV = "SICM_KILL_DURING"
+# benchmarks/compile_time.py: write wall-clock times of the run's milestones (JSON) here.
+TIMINGS_ENV = "SICM_TIMINGS"
 # Fields that may change between a run and its continuation in the same out_dir: when
 # it ends. Extending `epochs` keeps what was fixed at the start (PER's beta horizon,
 # pinned in config.json) and grows the replay allocation exactly (Trainer.grow).
@@ -259,6 +261,7 @@ def run(
     `progress_fn(episodes, row)`: called after each epoch is saved, with its training
     episodes so far and its metrics.jsonl row (brax's `progress_fn(num_steps, metrics)`);
     on resume, first once per epoch already run, so a live plot shows the whole run."""
+    milestones = {"run_start": time.time()}
     config = config.resolve()
     devices = len(jax.devices())
     if config.n_workers > devices:  # before anything is written
@@ -376,9 +379,11 @@ def run(
                     jax.block_until_ready(m)
                     bar.update(n)
                     chunks_done += 1
-                    if chunks_done == 1 and not quiet:  # compiled: time the ETA from here
-                        bar.set_postfix_str("")
-                        bar.initial, bar.start_t = bar.n, bar._time()
+                    if chunks_done == 1:
+                        milestones["first_cycle"] = time.time()
+                        if not quiet:  # compiled: time the ETA from here
+                            bar.set_postfix_str("")
+                            bar.initial, bar.start_t = bar.n, bar._time()
                     if crash_after and chunks_done >= crash_after:
                         os._exit(3)  # simulated crash: no cleanup, nothing flushed
                     if interrupt.requested:
@@ -425,6 +430,7 @@ def run(
                 os.fsync(f.fileno())
             if kill == "checkpoint":  # SIGKILL while orbax writes this epoch (tests)
                 threading.Timer(0.02, os.kill, (os.getpid(), signal.SIGKILL)).start()
+            milestones.setdefault("first_epoch", time.time())
             ckpt.save(row["epoch"], state, best=best_epoch(history))
             partial.clear()
             if board is not None:
@@ -457,6 +463,9 @@ def run(
     )
     if history:
         print(summary(result))
+    if os.environ.get(TIMINGS_ENV):
+        milestones["end"] = time.time()
+        _write_atomic(os.environ[TIMINGS_ENV], json.dumps(milestones))
     return result
 
 

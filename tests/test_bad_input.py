@@ -231,6 +231,28 @@ def test_nothing_is_written_or_changed(outcomes):
     assert before == after
 
 
+@pytest.mark.skipif(
+    hasattr(os, "geteuid") and os.geteuid() == 0,
+    reason="runs as root, which writes into any directory: an unwritable one cannot be made",
+)
+def test_an_unwritable_run_directory_exits_2_before_anything_is_written(tmp_path):
+    out = tmp_path / "locked"
+    out.mkdir()
+    out.chmod(0o555)
+    try:
+        r = subprocess.run(
+            [sys.executable, "-m", "sicm_jax.run", "env=reach", "schedule=ci", f"out_dir={out}"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert r.returncode == 2 and "is not writable" in r.stderr, r.stderr[-600:]
+        assert "Traceback" not in r.stderr and os.listdir(out) == []
+    finally:
+        out.chmod(0o755)
+
+
 # ------------------------------------------------------------ metrics.jsonl on resume
 def _rows(n):
     return [{"epoch": e, "test_success": [0.1 * e]} for e in range(1, n + 1)]

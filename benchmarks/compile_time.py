@@ -1,0 +1,96 @@
+"""How long the README's quickstart takes to reach its first training cycle: cold (no
+persistent compilation cache, every program compiled), then with a fresh cache twice
+(the first run fills it, the second is warm). Each run is a fresh process running the
+quickstart command itself; the runner writes its milestones' wall-clock times
+(SICM_TIMINGS) and this script measures from the moment it starts the process:
+
+    imports      until the run starts (Python, JAX, MJX, the package)
+    first cycle  until the first chunk of cycles has run (compiles the cycle program)
+    first epoch  until the first epoch is done (also compiles the test and epoch-end)
+    total        until the process exits
+
+    python benchmarks/compile_time.py                # the quickstart: env=reach schedule=small epochs=5
+    python benchmarks/compile_time.py --args env=push schedule=small epochs=1
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import report
+
+from sicm_jax import cli
+
+QUICKSTART = ["env=reach", "schedule=small", "epochs=5"]
+
+
+def one_run(args: list[str], env: dict[str, str], tmp: str, name: str) -> dict[str, float]:
+    timings = os.path.join(tmp, f"{name}.json")
+    out = os.path.join(tmp, f"run_{name}")
+    env = {**env, "SICM_TIMINGS": timings}
+    env.pop("TF_CPP_MIN_LOG_LEVEL", None)  # as a user's shell has it
+    t0 = time.time()
+    proc = subprocess.run(
+        [sys.executable, "-m", "sicm_jax.run", *args, f"out_dir={out}", "quiet=true"],
+        env=env,
+        capture_output=True,
+        text=True,
+    )
+    end = time.time()
+    if proc.returncode != 0:
+        raise SystemExit(f"{name}: the run failed:\n{proc.stderr[-2000:]}")
+    with open(timings) as f:
+        m = json.load(f)
+    return {
+        "imports_s": m["run_start"] - t0,
+        "first_cycle_s": m["first_cycle"] - t0,
+        "first_epoch_s": m["first_epoch"] - t0,
+        "total_s": end - t0,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = cli.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--args", nargs="+", default=QUICKSTART, help="sicm_jax.run overrides")
+    p.add_argument("--out", default="benchmarks/results/compile_time.json")
+    args = p.parse_args(argv)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        base = {k: v for k, v in os.environ.items() if not k.startswith("JAX_COMPILATION")}
+        cold = {**base, "SICM_NO_COMPILATION_CACHE": "1"}
+        cache = {**base, "SICM_COMPILATION_CACHE": os.path.join(tmp, "xla")}
+        cache.pop("SICM_NO_COMPILATION_CACHE", None)
+        for name, env in (("cold", cold), ("filling_cache", cache), ("warm", cache)):
+            row = {"case": name, **one_run(args.args, env, tmp, name)}
+            rows.append(row)
+            print(
+                f"{name:14s} imports {row['imports_s']:5.1f} s  first cycle {row['first_cycle_s']:5.1f} s  "
+                f"first epoch {row['first_epoch_s']:5.1f} s  total {row['total_s']:5.1f} s",
+                flush=True,
+            )
+    lines = [
+        f"sicm_jax.run {' '.join(args.args)}: seconds from the process start",
+        "",
+        "| cache | imports | first cycle | first epoch | total |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['case']} | {r['imports_s']:.1f} | {r['first_cycle_s']:.1f} | "
+            f"{r['first_epoch_s']:.1f} | {r['total_s']:.1f} |"
+        )
+    print()
+    report.save("compile_time.py", argv, args.out, rows, lines, run_args=args.args)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
