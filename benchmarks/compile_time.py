@@ -9,6 +9,10 @@ quickstart command itself; the runner writes its milestones' wall-clock times
     first epoch  until the first epoch is done (also compiles the test and epoch-end)
     total        until the process exits
 
+Then, in one more fresh process with the warm cache, where the time to the first
+cycle goes for the quickstart config: tracing (Python, JAX's vmap), lowering to
+StableHLO, and compiling (here: loading from the cache), per program.
+
     python benchmarks/compile_time.py                # the quickstart: env=reach schedule=small epochs=5
     python benchmarks/compile_time.py --args env=push schedule=small epochs=1
 """
@@ -55,13 +59,46 @@ def one_run(args: list[str], env: dict[str, str], tmp: str, name: str) -> dict[s
     }
 
 
+def stages(args: list[str]) -> list[dict]:
+    """trace / lower / compile seconds of the runner's cycle and test programs."""
+    import envs  # noqa: F401  (XLA flags, the cache: before JAX loads)
+
+    # isort: split
+    import jax
+
+    from sicm_jax.run import parse
+    from sicm_jax.train import make_train
+
+    config, options = parse(args)
+    trainer = make_train(config).trainer
+    state = trainer.init_seeds()
+    chunk = max(1, min(options["chunk_cycles"], config.test_every))
+    cycles = jax.jit(jax.vmap(lambda s: trainer.cycles(s, chunk)))
+    test = jax.jit(jax.vmap(trainer.test))
+    rows = []
+    for name, fn in (("cycles", cycles), ("test", test)):
+        t0 = time.perf_counter()
+        traced = fn.trace(state)
+        t1 = time.perf_counter()
+        lowered = traced.lower()
+        t2 = time.perf_counter()
+        lowered.compile()
+        t3 = time.perf_counter()
+        rows.append({"program": name, "trace_s": t1 - t0, "lower_s": t2 - t1, "compile_s": t3 - t2})
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     p = cli.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     p.add_argument("--args", nargs="+", default=QUICKSTART, help="sicm_jax.run overrides")
     p.add_argument("--out", default="benchmarks/results/compile_time.json")
+    p.add_argument("--stages-only", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.stages_only:  # the child of the last measurement
+        print(json.dumps(stages(args.args)))
+        return 0
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         base = {k: v for k, v in os.environ.items() if not k.startswith("JAX_COMPILATION")}
@@ -76,6 +113,15 @@ def main(argv: list[str] | None = None) -> int:
                 f"first epoch {row['first_epoch_s']:5.1f} s  total {row['total_s']:5.1f} s",
                 flush=True,
             )
+        child = subprocess.run(
+            [sys.executable, __file__, "--stages-only", "--args", *args.args],
+            env={k: v for k, v in cache.items() if k != "TF_CPP_MIN_LOG_LEVEL"},
+            capture_output=True,
+            text=True,
+        )
+        if child.returncode != 0:
+            raise SystemExit(f"stages: failed:\n{child.stderr[-2000:]}")
+        split = json.loads(child.stdout.strip().splitlines()[-1])
     lines = [
         f"sicm_jax.run {' '.join(args.args)}: seconds from the process start",
         "",
@@ -87,8 +133,21 @@ def main(argv: list[str] | None = None) -> int:
             f"| {r['case']} | {r['imports_s']:.1f} | {r['first_cycle_s']:.1f} | "
             f"{r['first_epoch_s']:.1f} | {r['total_s']:.1f} |"
         )
+    lines += [
+        "",
+        "warm cache, one fresh process: seconds per program",
+        "",
+        "| program | trace | lower | compile (cache load) |",
+        "|---|---:|---:|---:|",
+    ]
+    for r in split:
+        lines.append(
+            f"| {r['program']} | {r['trace_s']:.1f} | {r['lower_s']:.1f} | {r['compile_s']:.1f} |"
+        )
     print()
-    report.save("compile_time.py", argv, args.out, rows, lines, run_args=args.args)
+    report.save(
+        "compile_time.py", argv, args.out, rows, lines, run_args=args.args, warm_stages=split
+    )
     return 0
 
 
