@@ -174,6 +174,15 @@ def _build_cases(tmp: str) -> list[tuple[str, list[str], str]]:
             [sys.executable, "benchmarks/table1.py", "--envs", "slide"],
             "invalid choice: 'slide'",
         ),
+        *[
+            (
+                f"benchmark-{name[:-3]}-unknown-flag",
+                [sys.executable, f"benchmarks/{name}", "--no-such-flag"],
+                "error: ",  # the flag, or a missing positional argument, named
+            )
+            for name in sorted(os.listdir(os.path.join(ROOT, "benchmarks")))
+            if name.endswith(".py") and name != "report.py"
+        ],
     ]
 
 

@@ -1,0 +1,84 @@
+"""Wall time of the README's test command (`python -m pytest -q`), run as a fresh
+process from the repository root: with the machine's compilation cache as it is
+(warm once the suite has run on this machine), with a new empty cache (what a fresh
+machine or CI with a cold cache sees: it compiles everything once, and fills the cache
+as it goes), or with none (`SICM_NO_COMPILATION_CACHE=1`: every process compiles
+everything). Saves the total, the pass/fail counts and the slowest tests.
+
+    python benchmarks/test_suite_time.py                 # the cache as it is
+    python benchmarks/test_suite_time.py --cache empty   # a cold start
+    python benchmarks/test_suite_time.py --cache none
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+
+import report
+
+from sicm_jax import cli
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = cli.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--cache", choices=["as-is", "empty", "none"], default="as-is")
+    p.add_argument("--out", default=None, help="default benchmarks/results/test_suite_{cache}.json")
+    args = p.parse_args(argv)
+    out = args.out or os.path.join(ROOT, "benchmarks", "results", f"test_suite_{args.cache}.json")
+    env = {k: v for k, v in os.environ.items() if k != "TF_CPP_MIN_LOG_LEVEL"}
+    with tempfile.TemporaryDirectory() as tmp:
+        if args.cache == "empty":
+            env = {k: v for k, v in env.items() if not k.startswith("JAX_COMPILATION")}
+            env["SICM_COMPILATION_CACHE"] = os.path.join(tmp, "xla")
+        elif args.cache == "none":
+            env["SICM_NO_COMPILATION_CACHE"] = "1"
+        t0 = time.time()
+        proc = subprocess.run(
+            [sys.executable, "-m", "pytest", "-q", "--durations=15"],
+            cwd=ROOT,
+            env=env,
+            capture_output=True,
+            text=True,
+        )
+        wall = time.time() - t0
+    text = proc.stdout + proc.stderr
+    counts = {
+        k: int(n)
+        for n, k in re.findall(
+            r"(\d+) (passed|failed|skipped|errors?|deselected)", text.splitlines()[-1]
+        )
+    }
+    slowest = re.findall(r"^(\d+\.\d+)s (call|setup|teardown)\s+(\S+)", text, re.M)
+    rows = [
+        {
+            "cache": args.cache,
+            "wall_s": wall,
+            "returncode": proc.returncode,
+            **counts,
+            "slowest": [{"s": float(s), "when": w, "test": t} for s, w, t in slowest],
+        }
+    ]
+    lines = [
+        f"python -m pytest -q, compilation cache {args.cache}: {wall / 60:.1f} min, "
+        f"exit {proc.returncode}, {counts}",
+        "",
+        "| seconds | phase | test |",
+        "|---:|---|---|",
+        *[f"| {s} | {w} | {t} |" for s, w, t in slowest],
+    ]
+    report.save("test_suite_time.py", argv, out, rows, lines, summary=text.splitlines()[-1])
+    return proc.returncode
+
+
+if __name__ == "__main__":
+    sys.exit(main())
