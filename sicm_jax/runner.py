@@ -477,7 +477,10 @@ def summary(result: RunResult) -> str:
     c, out, last = result.config, result.out_dir, result.history[-1]
     final = last["test_success"]
     curves = np.array([r["test_success"] for r in result.history])  # [epoch, seed]
-    best, best_epoch = curves.max(axis=0), curves.argmax(axis=0) + 1
+    best = curves.max(axis=0)
+    # the later epoch of a tie, as the checkpoint kept as best (checkpoint.best_epoch)
+    best_at = len(curves) - np.argmax(curves[::-1] == best, axis=0)
+    kept = best_epoch(result.history)
     lines = [
         f"{c.env} {c.method} seeds={c.seeds}: epoch {last['epoch']}, test success "
         f"{last['test_success_mean']:.3f} ({out})"
@@ -485,9 +488,10 @@ def summary(result: RunResult) -> str:
         "  test success per seed: final "
         + " ".join(f"{v:.2f}" for v in final)
         + "; best "
-        + " ".join(f"{v:.2f} (epoch {e})" for v, e in zip(best, best_epoch)),
+        + " ".join(f"{v:.2f} (epoch {e})" for v, e in zip(best, best_at)),
         f"  metrics: {os.path.join(out, 'metrics.jsonl')}; checkpoints: "
-        f"{os.path.join(out, 'checkpoints')}",
+        f"{os.path.join(out, 'checkpoints')} (the last ones and epoch {kept}, the best by "
+        f"mean test success: python -m sicm_jax.export {out} --epoch {kept})",
     ]
     if result.policies:
         lines.append("  policies: " + ", ".join(p + ".npz/.json" for p in result.policies))

@@ -99,6 +99,8 @@ def test_a_finished_run_says_what_it_made(uninterrupted):
     assert "test success per seed: final" in stdout and "best" in stdout
     assert os.path.join(out, "metrics.jsonl") in stdout
     assert os.path.join(out, "checkpoints") in stdout
+    best = re.search(rf"python -m sicm_jax.export {re.escape(out)} --epoch (\d+)\)", stdout)
+    assert best and os.path.isdir(os.path.join(out, "checkpoints", best.group(1)))  # kept
     deploy = [line for line in stdout.splitlines() if "deploy: " in line]
     assert deploy and deploy[0].split("deploy: ")[1] == (
         f"python -m sicm_jax.deploy {os.path.join(out, 'policy_seed0')} "
