@@ -240,14 +240,27 @@ def test_nothing_is_written_or_changed(outcomes):
     assert before == after
 
 
-@pytest.mark.skipif(
-    hasattr(os, "geteuid") and os.geteuid() == 0,
-    reason="runs as root, which writes into any directory: an unwritable one cannot be made",
-)
+def _lock(path) -> bool:
+    """Make `path` unwritable, even to root (the immutable attribute); False if this
+    machine cannot (no chattr, no CAP_LINUX_IMMUTABLE, a filesystem without it)."""
+    if os.geteuid() != 0:
+        path.chmod(0o555)
+        return True
+    done = subprocess.run(["chattr", "+i", str(path)], capture_output=True)
+    return done.returncode == 0
+
+
+def _unlock(path) -> None:
+    if os.geteuid() == 0:
+        subprocess.run(["chattr", "-i", str(path)], capture_output=True)
+    path.chmod(0o755)
+
+
 def test_an_unwritable_run_directory_exits_2_before_anything_is_written(tmp_path):
     out = tmp_path / "locked"
     out.mkdir()
-    out.chmod(0o555)
+    if not _lock(out):
+        pytest.skip("cannot make a directory unwritable here (root without chattr +i)")
     try:
         r = subprocess.run(
             [sys.executable, "-m", "sicm_jax.run", "env=reach", "schedule=ci", f"out_dir={out}"],
@@ -257,9 +270,10 @@ def test_an_unwritable_run_directory_exits_2_before_anything_is_written(tmp_path
             timeout=300,
         )
         assert r.returncode == 2 and "is not writable" in r.stderr, r.stderr[-600:]
-        assert "Traceback" not in r.stderr and os.listdir(out) == []
+        lines = [line for line in r.stderr.splitlines() if line.strip()]
+        assert "Traceback" not in r.stderr and len(lines) == 1 and os.listdir(out) == []
     finally:
-        out.chmod(0o755)
+        _unlock(out)
 
 
 # ------------------------------------------------------------ metrics.jsonl on resume
