@@ -11,6 +11,25 @@ import time
 from typing import Any
 
 
+def cpu() -> str:
+    """The CPU's model name and the vector extensions that decide XLA's speed here
+    (sessions may land on different machines: a number means little without it)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            text = f.read()
+    except OSError:
+        return platform.processor() or "unknown"
+    model = next(
+        (ln.split(":", 1)[1].strip() for ln in text.splitlines() if ln.startswith("model name")),
+        "unknown",
+    )
+    flags = next(
+        (ln.split(":", 1)[1].split() for ln in text.splitlines() if ln.startswith("flags")), []
+    )
+    ext = [x for x in ("avx2", "avx512f", "avx512_bf16", "amx_bf16") if x in flags]
+    return f"{model} ({', '.join(ext) or 'no avx2'})"
+
+
 def save(
     script: str,
     argv: list[str] | None,
@@ -25,6 +44,7 @@ def save(
     info = {
         "command": " ".join(["python", f"benchmarks/{script}", *args]),
         "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+        "cpu": cpu(),
         "time": time.strftime("%Y-%m-%d %H:%M:%S"),
         **meta,
     }
