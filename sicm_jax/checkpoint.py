@@ -210,12 +210,11 @@ class PartialEpoch:
             checkpointer.close()
         with np.load(os.path.join(self.directory, "metrics.npz")) as z:
             arrays = {k: z[k] for k in z.files}
-        trees: dict[str, list] = {}
-        for name in ("parts", "tests"):
-            trees[name] = [
-                {k.split("/", 2)[2]: v for k, v in arrays.items() if k.startswith(f"{name}/{i}/")}
-                for i in range(position[name if name == "tests" else "chunks"])
-            ]
+        counts = {"parts": position["chunks"], "tests": position["tests"]}
+        trees = {name: [{} for _ in range(n)] for name, n in counts.items()}
+        for key, value in arrays.items():  # "{name}/{i}/{metric}"
+            name, i, metric = key.split("/", 2)
+            trees[name][int(i)][metric] = value
         return state, trees["parts"], trees["tests"]
 
     def clear(self) -> None:

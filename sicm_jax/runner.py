@@ -202,13 +202,25 @@ def epoch_row(metrics: dict[str, np.ndarray], wall: float, seeds: int) -> dict[s
     return row
 
 
+def _saved_allocation(trainer: Trainer, saved: int) -> Trainer:
+    """A trainer whose replay allocation is `saved` episode slots (a state saved by a
+    run planned for other epochs), to restore into."""
+    if saved == trainer.local_capacity:
+        return trainer
+    return Trainer(trainer.config, trainer.env, capacity=saved)
+
+
+def _resume_allocation(trainer: Trainer, saved: int) -> Trainer:
+    """The trainer a resumed run continues with: epochs lowered since the state was
+    saved keep its larger allocation; raised ones grow it (Trainer.grow, exact)."""
+    return _saved_allocation(trainer, saved) if saved > trainer.local_capacity else trainer
+
+
 def _restore(trainer: Trainer, ckpt: Checkpointer, epoch: int) -> TrainState:
     """The checkpoint of `epoch` as saved: its buffer may be allocated for fewer epochs
     than `trainer`'s (a run extended since), so restore into that allocation."""
-    saved = ckpt.buffer_capacity(epoch)
-    if saved != trainer.local_capacity:
-        trainer = Trainer(trainer.config, trainer.env, capacity=saved)
-    return ckpt.restore(epoch, trainer.init_seeds())
+    like = _saved_allocation(trainer, ckpt.buffer_capacity(epoch))
+    return ckpt.restore(epoch, like.init_seeds())
 
 
 def load_state(trainer: Trainer, out_dir: str, epoch: int | None = None) -> tuple[TrainState, int]:
@@ -311,20 +323,12 @@ def run(
     tests0: list = []
     if resume_at is not None:  # Ctrl-C saved the state inside epoch start + 1
         saved = resume_at["capacity"]
-        if saved > trainer.local_capacity:  # epochs lowered since: keep the allocation
-            trainer = Trainer(config, trainer.env, capacity=saved)
-        like = (
-            trainer
-            if saved == trainer.local_capacity
-            else Trainer(config, trainer.env, capacity=saved)
-        )
+        like = _saved_allocation(trainer, saved)
+        trainer = _resume_allocation(trainer, saved)
         state, parts0, tests0 = partial.restore(like.init_seeds())
         state = trainer.grow(state)
     elif start:
-        saved = ckpt.buffer_capacity(start)
-        if saved > trainer.local_capacity:  # epochs lowered since: keep the allocation
-            trainer = Trainer(config, trainer.env, capacity=saved)
-        # epochs raised since: the buffer was allocated for fewer; grow it (exact)
+        trainer = _resume_allocation(trainer, ckpt.buffer_capacity(start))
         state = trainer.grow(_restore(trainer, ckpt, start))
     else:
         state = trainer.init_seeds()
@@ -349,10 +353,11 @@ def run(
     crash_after = int(os.environ.get(CRASH_ENV, "0"))
     chunks_done = 0
     skip = resume_at["chunks"] if resume_at else 0
+    chunk_sizes = [n for chunks in plan for n in chunks]  # the epoch's chunks, in order
 
     bar = tqdm(
         total=config.epochs * config.n_cycles,
-        initial=start * config.n_cycles + sum([n for chunks in plan for n in chunks][:skip]),
+        initial=start * config.n_cycles + sum(chunk_sizes[:skip]),
         disable=quiet,
         unit="cycle",
         desc=f"{config.env} {config.method} x{config.seeds}",
@@ -389,7 +394,7 @@ def run(
                     if interrupt.requested:
                         bar.close()
                         ckpt.close()
-                        done = sum([k for group in plan for k in group][:index])
+                        done = sum(chunk_sizes[:index])
                         position = {
                             "epoch": epoch,
                             "chunks": index,
