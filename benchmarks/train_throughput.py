@@ -6,7 +6,13 @@ vmapped seeds: env steps/s, updates/s, and the share of time spent in env steppi
 The share is measured by timing the same cycle with 1 update instead of 40:
 t(40) = t_env + 40 u and t(1) = t_env + u give t_env and u.
 
+`--scaling` times the same cycle (the same global batch and episodes per cycle) on 1
+worker, on 2 workers in one process (2 host devices) and on 2 workers in two
+processes (one device each, jax.distributed with gloo), side by side, each layout in
+fresh processes so that each gets its own device count.
+
     python benchmarks/train_throughput.py [--envs reach push] [--seeds 1 5]
+    python benchmarks/train_throughput.py --scaling --envs push --methods ddpg_her --seeds 1
 """
 
 from __future__ import annotations
@@ -16,13 +22,20 @@ import envs  # noqa: F401  (XLA flags and log level: before JAX loads)
 # isort: split
 
 import argparse
+import json
+import os
+import subprocess
 import sys
+import tempfile
 import time
 
 import jax
 import report
 
 from sicm_jax import cli, make_train, preset
+from sicm_jax.launch import free_port
+
+LAYOUTS = [(1, 1), (2, 1), (2, 2)]  # (workers, processes)
 
 
 def time_cycles(
@@ -51,18 +64,7 @@ def time_cycles(
     return best / n_cycles  # seconds per cycle
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = cli.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    p.add_argument("--envs", nargs="+", default=["reach", "push"])
-    p.add_argument("--methods", nargs="+", default=["ddpg_her", "ddpg_her_sicm", "ddpg_her_per"])
-    p.add_argument("--seeds", nargs="+", type=int, default=[1, 5])
-    p.add_argument("--workers", type=int, default=1)
-    p.add_argument("--cycles", type=int, default=3)
-    p.add_argument("--repeats", type=int, default=2)
-    p.add_argument("--out", default="benchmarks/results/train_throughput.json")
-    args = p.parse_args(argv)
+def _measure(args) -> list[dict]:
     rows = []
     for env in args.envs:
         for method in args.methods:
@@ -76,6 +78,7 @@ def main(argv: list[str] | None = None) -> int:
                     "method": method,
                     "seeds": seeds,
                     "workers": args.workers,
+                    "processes": args.processes,
                     "cycle_s": t40,
                     "env_steps_per_s": seeds * 8 * 50 / t40,
                     "updates_per_s": seeds * 40 / t40,
@@ -84,20 +87,94 @@ def main(argv: list[str] | None = None) -> int:
                     "epoch_s_paper": 50 * t40,
                 }
                 rows.append(row)
-                print(
-                    f"{env:6s} {method:16s} seeds {seeds}: cycle {t40:.2f}s  {row['env_steps_per_s']:7.0f} env steps/s  "
-                    f"{row['updates_per_s']:6.1f} updates/s (x1024)  env {row['env_share']:.0%} / updates {row['update_share']:.0%}",
-                    flush=True,
-                )
+                if args.result is None:
+                    print(
+                        f"{env:6s} {method:16s} seeds {seeds}: cycle {t40:.2f}s  {row['env_steps_per_s']:7.0f} env steps/s  "
+                        f"{row['updates_per_s']:6.1f} updates/s (x1024)  env {row['env_share']:.0%} / updates {row['update_share']:.0%}",
+                        flush=True,
+                    )
+    return rows
+
+
+def _layout(args, workers: int, processes: int) -> list[dict]:
+    """The measurement in fresh processes: `processes` of them, `workers` in all."""
+    common = ["--envs", *args.envs, "--methods", *args.methods]
+    common += ["--seeds", *map(str, args.seeds), "--cycles", str(args.cycles)]
+    common += ["--repeats", str(args.repeats), "--workers", str(workers)]
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env["SICM_CPU_DEVICES"] = str(workers // processes)
+    port = free_port()
+    with tempfile.TemporaryDirectory() as tmp:
+        result = os.path.join(tmp, "rows.json")
+        procs = []
+        for k in range(processes):
+            group = ["--processes", str(processes)]
+            if processes > 1:
+                group += ["--coordinator", f"localhost:{port}", "--process-id", str(k)]
+            cmd = [sys.executable, __file__, *common, *group, "--result", result]
+            procs.append(subprocess.Popen(cmd, env=env))
+        codes = [p.wait() for p in procs]
+        if any(codes):
+            raise SystemExit(f"error: layout {workers} workers / {processes} processes: {codes}")
+        with open(result) as f:
+            return json.load(f)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = cli.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--envs", nargs="+", default=["reach", "push"])
+    p.add_argument("--methods", nargs="+", default=["ddpg_her", "ddpg_her_sicm", "ddpg_her_per"])
+    p.add_argument("--seeds", nargs="+", type=int, default=[1, 5])
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--cycles", type=int, default=3)
+    p.add_argument("--repeats", type=int, default=2)
+    p.add_argument(
+        "--out", default=None, help="default benchmarks/results/train_throughput[_scaling].json"
+    )
+    p.add_argument("--scaling", action="store_true", help="1, 2 (one process), 2 (two) workers")
+    # one process of a --scaling layout (internal)
+    p.add_argument("--processes", type=int, default=1, help=argparse.SUPPRESS)
+    p.add_argument("--coordinator", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--process-id", type=int, default=0, help=argparse.SUPPRESS)
+    p.add_argument("--result", default=None, help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.result is not None:  # a child of --scaling: measure, process 0 reports
+        from sicm_jax import distributed
+
+        group = distributed.ProcessGroup(args.coordinator, args.processes, args.process_id)
+        distributed.initialize(group.validate())
+        rows = _measure(args)
+        if args.process_id == 0:
+            with open(args.result, "w") as f:
+                json.dump(rows, f)
+        return 0
+    if args.scaling:
+        rows = []
+        for workers, processes in LAYOUTS:
+            rows += _layout(args, workers, processes)
+            print(f"done: {workers} workers in {processes} process(es)", flush=True)
+        base = {
+            (r["env"], r["method"], r["seeds"]): r["cycle_s"] for r in rows if r["workers"] == 1
+        }
+        for r in rows:
+            r["speedup"] = base[r["env"], r["method"], r["seeds"]] / r["cycle_s"]
+    else:
+        rows = _measure(args)
     lines = [
-        "| env | method | seeds | s / cycle | env steps/s | updates/s (batch 1024) | time in env | time in updates | paper epoch (50 cycles) |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+        "| env | method | seeds | workers | processes | s / cycle | env steps/s | updates/s (batch 1024) | time in env | time in updates | paper epoch (50 cycles) |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['env']} | {r['method']} | {r['seeds']} | {r['cycle_s']:.2f} | {r['env_steps_per_s']:,.0f} | {r['updates_per_s']:.1f} | "
+            f"| {r['env']} | {r['method']} | {r['seeds']} | {r['workers']} | {r['processes']} | {r['cycle_s']:.2f} | "
+            f"{r['env_steps_per_s']:,.0f} | {r['updates_per_s']:.1f} | "
             f"{r['env_share']:.0%} | {r['update_share']:.0%} | {r['epoch_s_paper']:.0f} s |"
         )
+    if args.out is None:
+        name = "train_throughput_scaling.json" if args.scaling else "train_throughput.json"
+        args.out = os.path.join("benchmarks", "results", name)
     print()
     report.save("train_throughput.py", argv, args.out, rows, lines, jax=jax.__version__)
     return 0

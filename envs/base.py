@@ -131,8 +131,11 @@ class FetchEnv:
         mj_model.opt.iterations = config.solver_iterations
         mj_model.opt.ls_iterations = config.ls_iterations
         self.mj_model = mj_model
-        self.mjx_model = mjx.put_model(mj_model)
-        self._data0 = mjx.make_data(self.mjx_model)
+        # This process's own first device: under jax.distributed, MJX's default
+        # (jax.devices()[0]) belongs to process 0 and the others cannot use it.
+        device = jax.local_devices()[0]
+        self.mjx_model = mjx.put_model(mj_model, device=device)
+        self._data0 = mjx.make_data(self.mjx_model, device=device)
 
         def qadr(name: str) -> int:
             return int(mj_model.jnt_qposadr[mj_model.joint(name).id])

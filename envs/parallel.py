@@ -28,8 +28,35 @@ def usable_devices(batch_size: int, n_devices: int | None = None) -> int:
     return n
 
 
+def worker_devices(n_devices: int) -> list:
+    """The devices of an n-device mesh. In one process, its first n. Across processes
+    (`jax.distributed`), the first n / process_count of each process, process by
+    process, so every process owns an equal share of the workers."""
+    procs = jax.process_count()
+    if procs == 1:
+        if n_devices > len(jax.devices()):
+            raise ValueError(
+                f"n_workers={n_devices} but only {len(jax.devices())} devices "
+                "(set SICM_CPU_DEVICES before starting Python)"
+            )
+        return jax.devices()[:n_devices]
+    if n_devices % procs:
+        raise ValueError(f"n_workers={n_devices} must be a multiple of the {procs} processes")
+    per = n_devices // procs
+    chosen = []
+    for p in range(procs):
+        own = sorted((d for d in jax.devices() if d.process_index == p), key=lambda d: d.id)
+        if len(own) < per:
+            raise ValueError(
+                f"n_workers={n_devices} needs {per} devices in each of the {procs} processes, "
+                f"but process {p} has {len(own)} (set SICM_CPU_DEVICES={per} in every process)"
+            )
+        chosen += own[:per]
+    return chosen
+
+
 def mesh(n_devices: int) -> Mesh:
-    return Mesh(np.array(jax.devices()[:n_devices]), (AXIS,))
+    return Mesh(np.array(worker_devices(n_devices)), (AXIS,))
 
 
 def shard_batched(

@@ -28,6 +28,7 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
+from sicm_jax import distributed
 from sicm_jax.cli import CheckpointWriteError
 
 
@@ -135,9 +136,14 @@ class Checkpointer:
         checkpoint's metadata, without loading it): runs allocate their buffer for the
         epochs planned, so a run extended since has a smaller one on disk."""
         checkpointer = ocp.StandardCheckpointer()
+        absl = logging.getLogger("absl")
+        level = absl.level
+        # the item has no _CHECKPOINT_METADATA of its own (the step has): orbax warns
+        absl.setLevel(logging.ERROR)
         try:
             meta = checkpointer.metadata(os.path.join(self.directory, str(epoch), "default"))
         finally:
+            absl.setLevel(level)
             checkpointer.close()
         return _buffer_capacity(meta)
 
@@ -169,9 +175,16 @@ class PartialEpoch:
         except (OSError, ValueError):
             return None
 
-    def save(self, position: dict[str, Any], state: Any, parts: list, tests: list) -> None:
-        shutil.rmtree(self._tmp, ignore_errors=True)
-        os.makedirs(self._tmp)
+    def save(
+        self, position: dict[str, Any], state: Any, parts: list, tests: list, write_files=True
+    ) -> None:
+        """Every process of a run calls this (orbax writes the state from all of them);
+        only the one with `write_files` (process 0) writes the metrics and the position
+        and renames the directory."""
+        if write_files:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            os.makedirs(self._tmp)
+        distributed.barrier("partial epoch: directory made")
         checkpointer = ocp.StandardCheckpointer()
         try:
             checkpointer.save(os.path.join(self._tmp, "state"), state)
@@ -183,6 +196,9 @@ class PartialEpoch:
             ) from None
         finally:
             checkpointer.close()
+        if not write_files:
+            distributed.barrier("partial epoch: renamed")
+            return
         arrays = {}
         for name, trees in (("parts", parts), ("tests", tests)):
             for i, tree in enumerate(trees):
@@ -198,6 +214,7 @@ class PartialEpoch:
             os.fsync(f.fileno())
         shutil.rmtree(self.directory, ignore_errors=True)
         os.rename(self._tmp, self.directory)
+        distributed.barrier("partial epoch: renamed")
 
     def restore(self, like: Any) -> tuple[Any, list, list]:
         """(state restored into `like`'s structure and shardings, parts, tests)."""

@@ -14,7 +14,7 @@ import optax
 from flax import struct
 
 from sicm_jax.networks import ForwardModel
-from sicm_jax.optim import apply_if_finite
+from sicm_jax.optim import apply_if_finite, pmean_tree
 
 
 @struct.dataclass
@@ -61,7 +61,7 @@ class SICM:
     ) -> tuple[ICMState, dict[str, jax.Array]]:
         loss, grads = jax.value_and_grad(self.loss)(state.params, x, a, x_next)
         if axis_name is not None:
-            grads, loss = jax.lax.pmean((grads, loss), axis_name)
+            grads, loss = pmean_tree((grads, loss), axis_name)
         params, opt_state, finite = apply_if_finite(self.tx, state.params, state.opt_state, grads)
         return ICMState(params=params, opt_state=opt_state), {
             "forward_loss": loss,

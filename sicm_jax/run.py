@@ -21,6 +21,7 @@ from envs import platform as _platform  # noqa: F401  (XLA flags before JAX star
 from envs.registry import GYM_IDS, NAMES
 from sicm_jax.cli import CheckpointWriteError, RunInterrupted
 from sicm_jax.config import LEARNER_NAMES, SCHEDULES, TrainConfig
+from sicm_jax.distributed import DistributedError, ProcessGroup
 
 ALIASES = {"algo": "method"}
 RUN_OPTIONS: dict[str, tuple[type, Any, str]] = {
@@ -34,6 +35,18 @@ RUN_OPTIONS: dict[str, tuple[type, Any, str]] = {
         "epochs' checkpoints kept, the last ones, besides the best by test",
     ),
     "tensorboard": (bool, False, "also write TensorBoard events to out_dir/tensorboard"),
+    "coordinator": (
+        str,
+        None,
+        "multi-process run: HOST:PORT of process 0, or slurm (env SICM_COORDINATOR)",
+    ),
+    "num_processes": (int, None, "multi-process run: processes in all (env SICM_NUM_PROCESSES)"),
+    "process_id": (int, None, "multi-process run: this process, 0-based (env SICM_PROCESS_ID)"),
+    "heartbeat_timeout_s": (
+        int,
+        None,
+        "multi-process run: declare a silent process dead after this (default 60)",
+    ),
 }
 HELP = {
     "env": f"task: {', '.join(NAMES)} (or {', '.join(GYM_IDS)})",
@@ -153,6 +166,15 @@ def parse(argv: list[str]) -> tuple[TrainConfig, dict[str, Any]]:
         raise UsageError("chunk_cycles must be >= 1")
     if options["keep_checkpoints"] < 1:
         raise UsageError("keep_checkpoints must be >= 1 (the last checkpoint is what resumes)")
+    try:
+        options["group"] = ProcessGroup.from_options(options)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    if options["group"].active and config.n_workers % max(options["group"].num_processes, 1):
+        raise UsageError(
+            f"n_workers={config.n_workers} must be a multiple of "
+            f"num_processes={options['group'].num_processes} (each process owns its workers)"
+        )
     return config, options
 
 
@@ -175,40 +197,92 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         config, options = parse(argv)
-        from sicm_jax.runner import run
-
-        run(
-            config,
-            options["out_dir"],
-            quiet=options["quiet"],
-            chunk_cycles=options["chunk_cycles"],
-            export_policies=options["export"],
-            keep_checkpoints=options["keep_checkpoints"],
-            tensorboard=options["tensorboard"],
-        )
-    except RunInterrupted as e:
-        command = " ".join(shlex.quote(a) for a in ["python", "-m", "sicm_jax.run", *argv])
-        print(f"{e}\nresume: {command}", file=sys.stderr)
-        return 130
     except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    except CheckpointWriteError as e:
-        # Exit now: orbax's writer threads, dying on their closed event loops, would print
-        # tracebacks at a normal exit. Everything written so far is complete (fsynced).
-        print(f"error: {e}", file=sys.stderr)
-        sys.stderr.flush()
-        os._exit(2)
-    except ValueError as e:  # e.g. an out_dir holding a different run
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except OSError as e:  # a write failed: disk full, quota, permissions
-        print(
+    if options["group"].active:
+        return _run_in_group(argv, config, options)
+    return _run(argv, config, options)
+
+
+def _train(config: TrainConfig, options: dict[str, Any]) -> None:
+    from sicm_jax.runner import run
+
+    run(
+        config,
+        options["out_dir"],
+        quiet=options["quiet"],
+        chunk_cycles=options["chunk_cycles"],
+        export_policies=options["export"],
+        keep_checkpoints=options["keep_checkpoints"],
+        tensorboard=options["tensorboard"],
+    )
+
+
+def _resume_hint(argv: list[str], e: RunInterrupted) -> str:
+    command = " ".join(shlex.quote(a) for a in ["python", "-m", "sicm_jax.run", *argv])
+    return f"{e}\nresume: {command}"
+
+
+def _expected_failure(e: BaseException) -> str | None:
+    """The one-line message of a failure the user can fix, or None."""
+    if isinstance(e, (CheckpointWriteError, ValueError)):  # e.g. an out_dir of another run
+        return f"error: {e}"
+    if isinstance(e, OSError):  # a write failed: disk full, quota, permissions
+        return (
             f"error: {e.strerror or e} writing {e.filename or 'the run directory'}: fix it, "
-            "then rerun the same command to resume",
-            file=sys.stderr,
+            "then rerun the same command to resume"
         )
+    return None
+
+
+def _run(argv: list[str], config: TrainConfig, options: dict[str, Any]) -> int:
+    try:
+        _train(config, options)
+    except RunInterrupted as e:
+        print(_resume_hint(argv, e), file=sys.stderr)
+        return 130
+    except (CheckpointWriteError, ValueError, OSError) as e:
+        print(_expected_failure(e), file=sys.stderr)
+        if isinstance(e, CheckpointWriteError):
+            # Exit now: orbax's writer threads, dying on their closed event loops, would
+            # print tracebacks at a normal exit. Everything written so far is fsynced.
+            sys.stderr.flush()
+            os._exit(2)
         return 2
+    return 0
+
+
+def _run_in_group(argv: list[str], config: TrainConfig, options: dict[str, Any]) -> int:
+    """One process of a multi-process run: join the group and run. Any failure is one
+    line and an immediate exit: JAX's exit-time shutdown barrier would otherwise wait
+    for, then abort on, a process that is gone."""
+    from sicm_jax import distributed
+
+    group = options["group"]
+    who = group.process_id  # under SLURM known only once joined
+    try:
+        distributed.initialize(group)
+        who = distributed.process_index()
+        _train(config, options)
+    except RunInterrupted as e:  # every process stopped at the same chunk
+        print(_resume_hint(argv, e), file=sys.stderr)
+        return 130
+    except Exception as e:  # noqa: BLE001 - any failure ends this process of the group
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        if isinstance(e, DistributedError) or distributed.lost_contact(e):
+            message, code = (
+                f"error: process {who} lost contact with the other processes "
+                f"of this run ({first[:200]}); restart every process with the same command "
+                "to resume from the last checkpoint",
+                1,
+            )
+        else:
+            message, code = _expected_failure(e) or f"error: {type(e).__name__}: {first}", 2
+        print(message, file=sys.stderr)
+        sys.stderr.flush()
+        sys.stdout.flush()
+        os._exit(code)
     return 0
 
 

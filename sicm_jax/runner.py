@@ -33,7 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from sicm_jax import export
+from envs import parallel
+from sicm_jax import distributed, export
 from sicm_jax.checkpoint import Checkpointer, PartialEpoch, best_epoch
 from sicm_jax.cli import RunInterrupted
 from sicm_jax.config import TrainConfig
@@ -128,7 +129,7 @@ def _kill_point(epoch: int) -> str | None:
     return where if at.isdigit() and int(at) == epoch else None
 
 
-def _read_history(path: str, upto_epoch: int) -> list[dict[str, Any]]:
+def _read_history(path: str, upto_epoch: int, verbose: bool = True) -> list[dict[str, Any]]:
     """Metric lines of epochs <= upto_epoch; later lines (written before a crash that
     lost their checkpoint) are dropped and recomputed identically on resume. A torn
     last line (a kill during its write) is dropped too; a damaged line before the last
@@ -145,7 +146,11 @@ def _read_history(path: str, upto_epoch: int) -> list[dict[str, Any]]:
                 raise ValueError("not an epoch record")
         except ValueError:
             if i == len(lines) - 1:
-                print(f"{path}: dropping a torn last line (a write was cut short)", file=sys.stderr)
+                if verbose:
+                    print(
+                        f"{path}: dropping a torn last line (a write was cut short)",
+                        file=sys.stderr,
+                    )
                 break
             raise ValueError(
                 f"{path} line {i + 1} is not a metrics record; fix or move the file"
@@ -275,12 +280,10 @@ def run(
     on resume, first once per epoch already run, so a live plot shows the whole run."""
     milestones = {"run_start": time.time()}
     config = config.resolve()
-    devices = len(jax.devices())
-    if config.n_workers > devices:  # before anything is written
-        raise ValueError(
-            f"n_workers={config.n_workers} but only {devices} devices "
-            "(set SICM_CPU_DEVICES before starting Python)"
-        )
+    parallel.worker_devices(config.n_workers)  # enough devices: checked before any write
+    # Several processes (sicm_jax.distributed) run this same function; process 0 writes
+    # the files, orbax writes checkpoints from all of them.
+    primary = distributed.is_primary()
     if os.path.exists(out_dir) and not os.path.isdir(out_dir):
         raise ValueError(f"out_dir {out_dir} is a file, not a directory")
     try:
@@ -298,15 +301,18 @@ def run(
     except ValueError:
         ckpt.close()
         raise
-    _write_atomic(os.path.join(out_dir, "config.json"), json.dumps(config.to_dict(), indent=2))
     metrics_path = os.path.join(out_dir, "metrics.jsonl")
+    history = _read_history(metrics_path, start, verbose=primary)
+    distributed.barrier("read the run directory")  # before process 0 rewrites it
+    if primary:
+        _write_atomic(os.path.join(out_dir, "config.json"), json.dumps(config.to_dict(), indent=2))
     trainer = make_train(config).trainer
 
-    history = _read_history(metrics_path, start)
     stopped = stop_reason(history, config)
     if stopped and "stopped" not in history[-1]:
         history[-1]["stopped"] = stopped
-    _write_history(metrics_path, history)
+    if primary:
+        _write_history(metrics_path, history)
 
     partial = PartialEpoch(os.path.join(out_dir, "partial_epoch"))
     chunk = max(1, min(chunk_cycles, config.test_every))
@@ -317,7 +323,8 @@ def run(
         or stopped
         or start >= config.epochs
     ):  # older than the last epoch checkpoint, cut into other chunks, or not to run
-        partial.clear()
+        if primary:
+            partial.clear()
         resume_at = None
     parts0: list = []
     tests0: list = []
@@ -326,21 +333,22 @@ def run(
         like = _saved_allocation(trainer, saved)
         trainer = _resume_allocation(trainer, saved)
         state, parts0, tests0 = partial.restore(like.init_seeds())
+        parts0, tests0 = trainer.replicate(parts0), trainer.replicate(tests0)
         state = trainer.grow(state)
     elif start:
         trainer = _resume_allocation(trainer, ckpt.buffer_capacity(start))
         state = trainer.grow(_restore(trainer, ckpt, start))
     else:
         state = trainer.init_seeds()
-    if resume_at is not None:
+    if resume_at is not None and primary:
         print(
             f"resuming {out_dir} in epoch {start + 1} after cycle {resume_at['cycles']} of "
             f"{config.n_cycles} (the checkpoint Ctrl-C saved)",
             file=sys.stderr,
         )
-    elif start and not stopped and start < config.epochs:
+    elif start and not stopped and start < config.epochs and primary:
         print(f"resuming {out_dir} after epoch {start}", file=sys.stderr)
-    board = TensorBoardLog(out_dir, history, config.seed) if tensorboard else None
+    board = TensorBoardLog(out_dir, history, config.seed) if tensorboard and primary else None
     if progress_fn is not None:
         for row in history:
             progress_fn(row["episodes"], row)
@@ -358,12 +366,12 @@ def run(
     bar = tqdm(
         total=config.epochs * config.n_cycles,
         initial=start * config.n_cycles + sum(chunk_sizes[:skip]),
-        disable=quiet,
+        disable=quiet or not primary,
         unit="cycle",
         desc=f"{config.env} {config.method} x{config.seeds}",
         dynamic_ncols=True,
     )
-    if not quiet:
+    if not bar.disable:
         bar.set_postfix_str("compiling")
     interrupt = _Interrupt()
     try:
@@ -386,12 +394,13 @@ def run(
                     chunks_done += 1
                     if chunks_done == 1:
                         milestones["first_cycle"] = time.time()
-                        if not quiet:  # compiled: time the ETA from here
+                        if not bar.disable:  # compiled: time the ETA from here
                             bar.set_postfix_str("")
                             bar.initial, bar.start_t = bar.n, bar._time()
                     if crash_after and chunks_done >= crash_after:
                         os._exit(3)  # simulated crash: no cleanup, nothing flushed
-                    if interrupt.requested:
+                    # every process stops at the same chunk, wherever the Ctrl-C arrived
+                    if distributed.any_process(interrupt.requested):
                         bar.close()
                         ckpt.close()
                         done = sum(chunk_sizes[:index])
@@ -403,7 +412,7 @@ def run(
                             "wall_time_s": wall0 + time.perf_counter() - t0,
                             "chunk_cycles": chunk,
                         }
-                        partial.save(position, state, parts, tests)
+                        partial.save(position, state, parts, tests, write_files=primary)
                         raise RunInterrupted(out_dir, epoch, done, config.n_cycles)
                 if r < len(tests):  # this round's test ran before the Ctrl-C
                     continue
@@ -425,19 +434,21 @@ def run(
             line = json.dumps(row) + "\n"
             kill = _kill_point(row["epoch"])
             # metrics first, then the checkpoint (see _read_history)
-            with open(metrics_path, "a") as f:
-                if kill == "metrics":  # a real SIGKILL half-way through the append (tests)
-                    f.write(line[: len(line) // 2])
+            if primary:
+                with open(metrics_path, "a") as f:
+                    if kill == "metrics":  # a real SIGKILL half-way through the append (tests)
+                        f.write(line[: len(line) // 2])
+                        f.flush()
+                        os.kill(os.getpid(), signal.SIGKILL)
+                    f.write(line)
                     f.flush()
-                    os.kill(os.getpid(), signal.SIGKILL)
-                f.write(line)
-                f.flush()
-                os.fsync(f.fileno())
+                    os.fsync(f.fileno())
             if kill == "checkpoint":  # SIGKILL while orbax writes this epoch (tests)
                 threading.Timer(0.02, os.kill, (os.getpid(), signal.SIGKILL)).start()
             milestones.setdefault("first_epoch", time.time())
             ckpt.save(row["epoch"], state, best=best_epoch(history))
-            partial.clear()
+            if primary:
+                partial.clear()
             if board is not None:
                 board.write(row)
             bar.set_postfix(
@@ -457,18 +468,21 @@ def run(
 
     policies = []
     if export_policies:
+        # the replicated parts only (not the workers' buffers), read on the host: the
+        # same in every process
+        host = jax.tree.map(np.asarray, state.replace(buffer=None, tree=None))
         for k in range(config.seeds):
-            seed_state = jax.tree.map(lambda x, k=k: x[k], state)
             path = os.path.join(out_dir, f"policy_seed{config.seed + k}")
-            policies.append(
+            if primary:
+                seed_state = jax.tree.map(lambda x, k=k: x[k], host)
                 export.write(path, trainer.policy_params(seed_state), config, trainer.env)
-            )
+            policies.append(path)
     result = RunResult(
         out_dir=out_dir, config=config, history=history, policies=policies, stopped=stopped
     )
-    if history:
+    if history and primary:
         print(summary(result))
-    if os.environ.get(TIMINGS_ENV):
+    if os.environ.get(TIMINGS_ENV) and primary:
         milestones["end"] = time.time()
         _write_atomic(os.environ[TIMINGS_ENV], json.dumps(milestones))
     return result

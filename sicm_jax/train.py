@@ -11,7 +11,8 @@ learner's end-of-cycle hook (DDPG's target update). An *epoch* is a scan over
 
 With `n_workers > 1` each host device is one worker of the original MPI code: its own
 envs, buffer and sum-tree; gradients and normaliser statistics are averaged across
-devices, so parameters stay identical everywhere.
+devices, so parameters stay identical everywhere. The devices may belong to several
+processes (`sicm_jax.distributed`): the same program over a global mesh.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 from jax.sharding import PartitionSpec as P
 
@@ -32,6 +34,7 @@ from sicm_jax import her, learners, per, samplers
 from sicm_jax import normalizer as norm
 from sicm_jax.config import TrainConfig
 from sicm_jax.icm import SICM, ICMState
+from sicm_jax.optim import pmean_tree
 from sicm_jax.rollout import run_episodes
 
 AXIS = parallel.AXIS
@@ -88,11 +91,10 @@ class Trainer:
         env = self.env
         self.horizon = env.episode_length
         self.n_workers = cfg.n_workers
-        if self.n_workers > len(jax.devices()):
-            raise ValueError(
-                f"n_workers={self.n_workers} but only {len(jax.devices())} devices "
-                "(set SICM_CPU_DEVICES before starting Python)"
-            )
+        # Across processes (sicm_jax.distributed) every process owns n_workers / P of them.
+        self.multi_process = jax.process_count() > 1
+        if self.n_workers > 1 or self.multi_process:
+            parallel.worker_devices(self.n_workers)  # enough devices, in every process
         self.local_envs = cfg.n_envs // self.n_workers
         self.local_batch = cfg.batch_size // self.n_workers
         self.local_test = cfg.n_test_episodes // self.n_workers
@@ -115,9 +117,9 @@ class Trainer:
             if cfg.icm
             else None
         )
-        axis = AXIS if self.n_workers > 1 else None
+        axis = AXIS if self.n_workers > 1 or self.multi_process else None
         self._axis = axis
-        if self.n_workers > 1:
+        if self.n_workers > 1 or self.multi_process:
             m = parallel.mesh(self.n_workers)
             self._cycle = self._sharded(self._cycle_local, m)
             self._test = self._sharded(self._test_local, m)
@@ -271,7 +273,7 @@ class Trainer:
             train_success = jax.lax.pmean(train_success, self._axis)
             env_nans = jax.lax.psum(env_nans, self._axis)
         if self._axis is not None:
-            metrics = jax.lax.pmean(metrics, self._axis)
+            metrics = pmean_tree(metrics, self._axis)
         metrics.update(train_success=train_success, env_nan_resets=env_nans)
         state = state.replace(
             learner=learner,
@@ -377,13 +379,21 @@ class Trainer:
     def place(self, state: TrainState, seed_axis: bool = False) -> TrainState:
         """Put a state where `epoch` expects it (per-worker parts split over devices),
         so that the first call of a jitted `epoch` compiles once, not twice."""
-        if self.n_workers == 1:
+        if self._axis is None:
             return state
         mesh = parallel.mesh(self.n_workers)
         lead = (None,) if seed_axis else ()
         specs = _state_specs(state)
         shard = lambda spec: jax.sharding.NamedSharding(mesh, P(*lead, *spec))  # noqa: E731
-        return jax.tree.map(lambda x, spec: jax.device_put(x, shard(spec)), state, specs)
+        return jax.tree.map(lambda x, spec: _put(x, shard(spec)), state, specs)
+
+    def replicate(self, tree: Any) -> Any:
+        """Host values (e.g. metrics read back from disk) as arrays replicated over the
+        workers' mesh, so they mix with the run's own outputs, also across processes."""
+        if self._axis is None:
+            return tree
+        rep = jax.sharding.NamedSharding(parallel.mesh(self.n_workers), P())
+        return jax.tree.map(lambda x: _put(x, rep), tree)
 
     def init_seeds(self) -> TrainState:
         """Initial states of all the config's seeds, stacked on a leading seed axis and
@@ -404,6 +414,14 @@ class Trainer:
             "obs_norm": state.obs_norm,
             "goal_norm": state.goal_norm,
         }
+
+
+def _put(x: Any, sharding: jax.sharding.Sharding) -> jax.Array:
+    """device_put that also works across processes: a value computed by this process
+    alone (identical in every process, e.g. the initial state) goes from the host."""
+    if jax.process_count() > 1 and (not isinstance(x, jax.Array) or x.is_fully_addressable):
+        x = np.asarray(x)
+    return jax.device_put(x, sharding)
 
 
 def _squeeze(tree):

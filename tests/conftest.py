@@ -109,3 +109,14 @@ def reach_run(tmp_path_factory):
         progress_fn=lambda episodes, row: calls.append((episodes, row)),
     )
     return result, out, calls
+
+
+@pytest.fixture(scope="session")
+def uninterrupted(tmp_path_factory):
+    """The crash tests' reference run (crash_runs.ARGS), uninterrupted: (out, stdout)."""
+    from crash_runs import run_cli
+
+    out = str(tmp_path_factory.mktemp("crash") / "whole")
+    res = run_cli(out)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return out, res.stdout

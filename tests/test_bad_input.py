@@ -144,6 +144,43 @@ def _build_cases(tmp: str) -> list[tuple[str, list[str], str]]:
         ("run-too-many-workers", run + ["n_workers=4", f"out_dir={out}"], "only 2 devices"),
         ("run-out-dir-is-file", run + [f"out_dir={a_file}"], "is a file"),
         (
+            "run-process-without-coordinator",
+            run + ["num_processes=2", f"out_dir={out}"],
+            "need coordinator=HOST:PORT",
+        ),
+        (
+            "run-coordinator-no-port",
+            run + ["coordinator=localhost", "num_processes=2", f"out_dir={out}"],
+            "coordinator must be HOST:PORT",
+        ),
+        (
+            "run-process-id-out-of-range",
+            run
+            + ["coordinator=localhost:1234", "num_processes=2", "process_id=2", f"out_dir={out}"],
+            "process_id must be in [0, 1]",
+        ),
+        (
+            "run-workers-not-multiple-of-processes",
+            run
+            + ["coordinator=localhost:1234", "num_processes=2", "n_workers=1", f"out_dir={out}"],
+            "must be a multiple of num_processes=2",
+        ),
+        (
+            "launch-zero-processes",
+            [sys.executable, "-m", "sicm_jax.launch", "--processes", "0", "env=reach"],
+            "--processes must be >= 1",
+        ),
+        (
+            "launch-sets-process-id",
+            [sys.executable, "-m", "sicm_jax.launch", "--processes", "2", "process_id=1"],
+            "process_id= is set by the launcher",
+        ),
+        (
+            "launch-workers-not-multiple",
+            [sys.executable, "-m", "sicm_jax.launch", "--processes", "2", "n_workers=1"],
+            "must be a multiple of num_processes=2",
+        ),
+        (
             "run-different-config",
             run + ["method=ddpg_her_sicm", f"out_dir={existing}"],
             "different config",

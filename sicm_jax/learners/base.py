@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from sicm_jax.optim import apply_if_finite
+from sicm_jax.optim import apply_if_finite, pmean_tree
 
 Batch = dict[str, jax.Array]
 Metrics = dict[str, jax.Array]
@@ -92,7 +92,7 @@ def gradient_step(
     is finite (and `when`); otherwise parameters and optimiser state are kept. Returns
     (params, opt_state, 1. if skipped for non-finite gradients else 0.)."""
     if axis_name is not None:
-        grads = jax.lax.pmean(grads, axis_name)
+        grads = pmean_tree(grads, axis_name)
     new_params, new_opt, finite = apply_if_finite(tx, params, opt_state, grads)
     if when is True:
         return new_params, new_opt, 1.0 - finite

@@ -22,6 +22,7 @@ from sicm_jax.learners.base import (
     polyak,
 )
 from sicm_jax.networks import Actor, Critic
+from sicm_jax.optim import pmean_tree
 
 
 @struct.dataclass
@@ -119,13 +120,13 @@ class DDPG:
         )
         a_loss, a_grads = jax.value_and_grad(self.actor_loss)(state.actor, state, batch)
         metrics = {"critic_loss": c_loss, "actor_loss": a_loss, "q_mean": jnp.mean(q)}
-        if axis_name is not None:
-            metrics = jax.lax.pmean(metrics, axis_name)
+        if axis_name is not None:  # one all-reduce for the whole update
+            metrics, c_grads, a_grads = pmean_tree((metrics, c_grads, a_grads), axis_name)
         critic, critic_opt, skip_c = gradient_step(
-            self.critic_tx, state.critic, state.critic_opt, c_grads, axis_name
+            self.critic_tx, state.critic, state.critic_opt, c_grads, None
         )
         actor, actor_opt, skip_a = gradient_step(
-            self.actor_tx, state.actor, state.actor_opt, a_grads, axis_name
+            self.actor_tx, state.actor, state.actor_opt, a_grads, None
         )
         metrics["nan_updates"] = skip_c + skip_a
         state = state.replace(

@@ -32,6 +32,7 @@ from sicm_jax.learners.base import (
     twin_q,
 )
 from sicm_jax.networks import Critic, GaussianActor
+from sicm_jax.optim import pmean_tree
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # as Haarnoja et al.'s reference implementation
 
@@ -193,16 +194,18 @@ class SAC:
             "entropy": -jnp.mean(logp),
             "alpha_loss": t_loss,
         }
-        if axis_name is not None:
-            metrics = jax.lax.pmean(metrics, axis_name)
+        if axis_name is not None:  # one all-reduce for the whole update
+            metrics, c_grads, a_grads, t_grad = pmean_tree(
+                (metrics, c_grads, a_grads, t_grad), axis_name
+            )
         critic, critic_opt, skip_c = gradient_step(
-            self.critic_tx, state.critic, state.critic_opt, c_grads, axis_name
+            self.critic_tx, state.critic, state.critic_opt, c_grads, None
         )
         actor, actor_opt, skip_a = gradient_step(
-            self.actor_tx, state.actor, state.actor_opt, a_grads, axis_name
+            self.actor_tx, state.actor, state.actor_opt, a_grads, None
         )
         log_alpha, alpha_opt, skip_t = gradient_step(
-            self.alpha_tx, state.log_alpha, state.alpha_opt, t_grad, axis_name
+            self.alpha_tx, state.log_alpha, state.alpha_opt, t_grad, None
         )
         state = SACState(
             actor=actor,

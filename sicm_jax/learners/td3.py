@@ -29,6 +29,7 @@ from sicm_jax.learners.base import (
     twin_q,
 )
 from sicm_jax.networks import Actor, Critic
+from sicm_jax.optim import pmean_tree
 
 
 @struct.dataclass
@@ -139,14 +140,14 @@ class TD3:
         )
         a_loss, a_grads = jax.value_and_grad(self.actor_loss)(state.actor, state.critic, batch)
         metrics = {"critic_loss": c_loss, "actor_loss": a_loss, "q_mean": jnp.mean(q1)}
-        if axis_name is not None:
-            metrics = jax.lax.pmean(metrics, axis_name)
+        if axis_name is not None:  # one all-reduce for the whole update
+            metrics, c_grads, a_grads = pmean_tree((metrics, c_grads, a_grads), axis_name)
         delayed = (step % self.policy_delay) == self.policy_delay - 1
         critic, critic_opt, skip_c = gradient_step(
-            self.critic_tx, state.critic, state.critic_opt, c_grads, axis_name
+            self.critic_tx, state.critic, state.critic_opt, c_grads, None
         )
         actor, actor_opt, skip_a = gradient_step(
-            self.actor_tx, state.actor, state.actor_opt, a_grads, axis_name, when=delayed
+            self.actor_tx, state.actor, state.actor_opt, a_grads, None, when=delayed
         )
         keep = jnp.where(delayed, self.polyak, 1.0)
         state = TD3State(

@@ -1,0 +1,137 @@
+"""Multi-process training on JAX's distributed runtime (issue #12), on this machine:
+two processes with one device each, gloo collectives, against the same run in one
+process with two devices (crash_runs.ARGS: n_workers=2). One process is killed
+mid-epoch: the other exits at once with one error line. Restarting both (with the
+launcher) resumes; a Ctrl-C to the launcher stops both at the same chunk, and the next
+launch resumes there. The end is bit-identical to the one-process run: metrics,
+policies, TensorBoard events, and only process 0 wrote the run's files."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from crash_runs import ARGS, count_lines, events_mirror_metrics, metric_rows, policy_arrays
+
+from envs.platform import DEVICE_COUNT_FLAG
+from sicm_jax.launch import free_port
+
+
+def _env(**extra: str) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k != "SICM_CRASH_AFTER_CHUNKS"}
+    flags = env.get("XLA_FLAGS", "").split()  # this process's device count must not leak
+    env["XLA_FLAGS"] = " ".join(f for f in flags if not f.startswith(DEVICE_COUNT_FLAG))
+    return {**env, "SICM_CPU_DEVICES": "1", **extra}
+
+
+def _process(out: str, port: int, k: int, **env: str) -> subprocess.Popen:
+    group = [f"coordinator=localhost:{port}", "num_processes=2", f"process_id={k}"]
+    command = [sys.executable, "-m", "sicm_jax.run", *ARGS, f"out_dir={out}", *group]
+    return subprocess.Popen(
+        command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(**env)
+    )
+
+
+def _launch(out: str) -> subprocess.Popen:
+    command = [sys.executable, "-m", "sicm_jax.launch", "--processes", "2", "--", *ARGS]
+    return subprocess.Popen(
+        [*command, f"out_dir={out}"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=_env(),
+    )
+
+
+def _own_lines(text: str) -> list[str]:
+    """Output lines other than gloo's own connection notices."""
+    return [line for line in text.splitlines() if line.strip() and not line.startswith("[Gloo]")]
+
+
+def test_two_processes_equal_one_survive_a_lost_process_and_a_ctrl_c_and_resume_exactly(
+    uninterrupted, tmp_path
+):
+    reference, _ = uninterrupted
+    out = str(tmp_path / "two_processes")
+    metrics = os.path.join(out, "metrics.jsonl")
+
+    # 1. Process 1 dies after 6 of its chunks (epoch 2, cycle 2): process 0 must not hang.
+    port = free_port()
+    first = _process(out, port, 0)
+    second = _process(out, port, 1, SICM_CRASH_AFTER_CHUNKS="6")
+    second.communicate(timeout=900)
+    assert second.returncode == 3
+    died = time.monotonic()
+    stdout, stderr = first.communicate(timeout=300)
+    assert time.monotonic() - died < 60, "process 0 outlived its peer by a minute"
+    assert first.returncode == 1, stderr[-3000:]
+    (line,) = _own_lines(stderr)
+    assert line.startswith("error: process 0 lost contact with the other processes")
+    assert "restart every process with the same command" in line
+    assert _own_lines(stdout) == []
+    assert count_lines(metrics) == 1  # epoch 1, written once (by process 0)
+    assert metric_rows(out) == metric_rows(reference)[:1]
+
+    # 2. Both restarted by the launcher; Ctrl-C once epoch 2 is written.
+    launcher = _launch(out)
+    deadline = time.monotonic() + 900
+    while time.monotonic() < deadline and launcher.poll() is None and count_lines(metrics) < 2:
+        time.sleep(0.02)
+    launcher.send_signal(signal.SIGINT)
+    stdout, stderr = launcher.communicate(timeout=900)
+    assert launcher.returncode == 130, stderr[-3000:]
+    assert stderr.count("resuming") == 1  # process 0 says it, process 1 does not
+    assert stderr.count("interrupted in epoch 3 after cycle") == 2  # both, at the same cycle
+    assert os.path.exists(os.path.join(out, "partial_epoch", "position.json"))
+
+    # 3. Launched again: resumes inside epoch 3 and runs to the end.
+    launcher = _launch(out)
+    stdout, stderr = launcher.communicate(timeout=900)
+    assert launcher.returncode == 0, stderr[-3000:]
+    assert "in epoch 3 after cycle" in stderr
+    assert stdout.count("test success per seed: final") == 1  # only process 0 reports
+    assert metric_rows(out) == metric_rows(reference)
+    want, got = policy_arrays(reference), policy_arrays(out)
+    assert want.keys() == got.keys()
+    assert all(np.array_equal(want[k], got[k]) for k in want)
+    events_mirror_metrics(out)  # one event file, each epoch once: one writer
+    # orbax wrote each process's own part of the buffers
+    last = os.path.join(out, "checkpoints", "4", "default")
+    assert {"ocdbt.process_0", "ocdbt.process_1"} <= set(os.listdir(last))
+
+
+def test_the_process_group_comes_from_options_then_environment():
+    from sicm_jax.distributed import ProcessGroup
+
+    env = {"SICM_COORDINATOR": "node7:4321", "SICM_NUM_PROCESSES": "4", "SICM_PROCESS_ID": "3"}
+    group = ProcessGroup.from_options({}, env)
+    assert (group.coordinator, group.num_processes, group.process_id) == ("node7:4321", 4, 3)
+    group = ProcessGroup.from_options({"process_id": 1, "coordinator": "h:1"}, env)
+    assert (group.coordinator, group.num_processes, group.process_id) == ("h:1", 4, 1)
+    assert not ProcessGroup.from_options({}, {}).active
+    for bad, needle in [
+        ({"SICM_NUM_PROCESSES": "two", "SICM_COORDINATOR": "h:1"}, "must be an integer"),
+        ({"SICM_COORDINATOR": "h:1", "SICM_NUM_PROCESSES": "2", "SICM_PROCESS_ID": "-1"}, "[0, 1]"),
+        ({"SICM_COORDINATOR": "h:70000", "SICM_NUM_PROCESSES": "2"}, "port 1-65535"),
+        ({"SICM_PROCESS_ID": "1"}, "need coordinator"),
+    ]:
+        with pytest.raises(ValueError, match=re.escape(needle)):
+            ProcessGroup.from_options({}, bad)
+
+
+def test_each_process_owns_an_equal_share_of_the_workers():
+    """One process: the first n devices, and a clear error beyond them."""
+    import jax
+
+    from envs import parallel
+
+    n = len(jax.devices())
+    assert parallel.worker_devices(n) == jax.devices()
+    with pytest.raises(ValueError, match=f"only {n} devices"):
+        parallel.worker_devices(n + 1)
