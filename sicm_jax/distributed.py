@@ -128,12 +128,6 @@ def initialize(group: ProcessGroup) -> None:
         ) from None
 
 
-def process_count() -> int:
-    import jax
-
-    return jax.process_count()
-
-
 def process_index() -> int:
     import jax
 

@@ -4,7 +4,9 @@ Trains one method on one task with every TrainConfig field overridable as key=va
 in Hydra's override grammar (parsed by OmegaConf, Hydra's config layer): `env=push
 algo=ddpg_her_per seed=3 seeds=5 epochs=50 eta=0.5 hidden=[256,256] out_dir=runs/x`.
 Re-running the same command on an existing out_dir resumes from its last complete
-checkpoint. `--help` lists every option.
+checkpoint. `--help` lists every option. With coordinator=HOST:PORT num_processes=N
+process_id=K the command is one process of a multi-process run (sicm_jax.distributed;
+`python -m sicm_jax.launch` starts N on this machine).
 """
 
 from __future__ import annotations

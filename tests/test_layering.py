@@ -38,8 +38,9 @@ def test_deploy_imports_no_jax_flax_mujoco():
 
 
 def test_core_does_not_import_the_cli():
-    cli = {"sicm_jax.run", "sicm_jax.plot"}
+    """The command lines (run, plot, and launch, which starts runs) sit on top."""
+    cli = {"sicm_jax.run", "sicm_jax.plot", "sicm_jax.launch"}
     for path in _modules("sicm_jax"):
-        if os.path.basename(path) in ("run.py", "plot.py"):
+        if os.path.basename(path) in ("run.py", "plot.py", "launch.py"):
             continue
         assert not set(_imports(path)) & cli, path
