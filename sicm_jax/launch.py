@@ -8,7 +8,8 @@ overrides are those of `sicm_jax.run`; the same command resumes a stopped run.
 Ctrl-C stops every process at the same chunk boundary (each saves its part of the
 interrupted epoch). When one process fails, the others fail in their next collective
 and exit; any still running `--grace` seconds later are killed. The exit code is 0 when
-all succeeded, 130 when the run was interrupted, otherwise the first failure's.
+all succeeded, 130 when the run was interrupted, otherwise the lowest-numbered failed
+process's.
 
 On a cluster, start one `python -m sicm_jax.run ...` per process yourself, with
 coordinator=HOST:PORT num_processes=N process_id=K (or SICM_COORDINATOR,
@@ -53,7 +54,9 @@ def _exit_code(codes: list[int | None]) -> int:
     if any(c == 130 for c in done):
         return 130
     failed = [c for c in done if c != 0]
-    return failed[0] if failed else 1
+    if not failed:
+        return 1
+    return failed[0] if failed[0] > 0 else 128 - failed[0]  # killed by signal N: 128 + N
 
 
 def launch(processes: int, overrides: list[str], port: int | None = None, grace: float = 90.0):

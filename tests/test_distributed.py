@@ -135,3 +135,17 @@ def test_each_process_owns_an_equal_share_of_the_workers():
     assert parallel.worker_devices(n) == jax.devices()
     with pytest.raises(ValueError, match=f"only {n} devices"):
         parallel.worker_devices(n + 1)
+
+
+def test_the_launcher_reports_success_an_interrupt_or_the_first_failed_process():
+    from sicm_jax.launch import _exit_code, commands
+
+    assert _exit_code([0, 0]) == 0
+    assert _exit_code([130, 130]) == 130
+    assert _exit_code([1, 3]) == 1 and _exit_code([0, 2]) == 2
+    assert _exit_code([0, None]) == 1  # one never finished: not a success
+    assert _exit_code([0, -9]) == 137  # SIGKILLed, as a shell reports it
+    cmds = commands(2, 4321, ["env=reach", "n_workers=2"])
+    assert [c[-3:] for c in cmds] == [
+        ["coordinator=localhost:4321", "num_processes=2", f"process_id={k}"] for k in (0, 1)
+    ]
