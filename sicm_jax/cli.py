@@ -17,6 +17,13 @@ class ArgumentParser(argparse.ArgumentParser):
         sys.exit(2)
 
 
+def first_line(error: BaseException) -> str:
+    """An exception's first message line (its type name if it has none): what a
+    one-line error report shows of a long library message."""
+    text = str(error).strip()
+    return text.splitlines()[0] if text else type(error).__name__
+
+
 class RunInterrupted(Exception):
     """Ctrl-C: the run stopped at a chunk boundary, after `cycle` of epoch `epoch`'s
     cycles, and saved its state there (`out_dir/partial_epoch`)."""

@@ -28,6 +28,8 @@ import os
 import re
 from typing import Any
 
+from sicm_jax.cli import first_line
+
 ENV_PREFIX = "SICM_"
 # Run options of sicm_jax.run, also read from SICM_COORDINATOR etc. (a launcher's way).
 OPTIONS = ("coordinator", "num_processes", "process_id", "heartbeat_timeout_s")
@@ -108,8 +110,8 @@ def initialize(group: ProcessGroup) -> None:
         return
     import jax
 
-    if jax.config.jax_platforms in (None, "", "cpu") or "cpu" in str(jax.config.jax_platforms):
-        jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    # only CPU devices' collectives use it; on GPU it changes nothing
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
     kw: dict[str, Any] = {"heartbeat_timeout_seconds": group.heartbeat_timeout_s}
     if group.coordinator == "slurm":
         kw["cluster_detection_method"] = "slurm"
@@ -122,7 +124,7 @@ def initialize(group: ProcessGroup) -> None:
     try:
         jax.distributed.initialize(**kw)
     except Exception as e:  # a coordinator that never came up, a port in use, ...
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        first = first_line(e)
         raise DistributedError(
             f"could not join the process group at {group.coordinator} ({first[:200]})"
         ) from None

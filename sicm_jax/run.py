@@ -21,7 +21,7 @@ from typing import Any
 
 from envs import platform as _platform  # noqa: F401  (XLA flags before JAX starts)
 from envs.registry import GYM_IDS, NAMES
-from sicm_jax.cli import CheckpointWriteError, RunInterrupted
+from sicm_jax.cli import CheckpointWriteError, RunInterrupted, first_line
 from sicm_jax.config import LEARNER_NAMES, SCHEDULES, TrainConfig
 from sicm_jax.distributed import DistributedError, ProcessGroup
 
@@ -135,7 +135,7 @@ def parse(argv: list[str]) -> tuple[TrainConfig, dict[str, Any]]:
         try:
             OmegaConf.from_dotlist([a])
         except Exception as e:  # OmegaConf's grammar errors, or YAML's for a value
-            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            first = first_line(e)
             raise UsageError(
                 f"cannot parse {a!r} ({first}); values are YAML: 3, 0.5, true, [256,256]"
             ) from None
@@ -271,7 +271,7 @@ def _run_in_group(argv: list[str], config: TrainConfig, options: dict[str, Any])
         print(_resume_hint(argv, e), file=sys.stderr)
         return 130
     except Exception as e:  # noqa: BLE001 - any failure ends this process of the group
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        first = first_line(e)
         if isinstance(e, DistributedError) or distributed.lost_contact(e):
             message, code = (
                 f"error: process {who} lost contact with the other processes "

@@ -92,8 +92,8 @@ class Trainer:
         self.horizon = env.episode_length
         self.n_workers = cfg.n_workers
         # Across processes (sicm_jax.distributed) every process owns n_workers / P of them.
-        self.multi_process = jax.process_count() > 1
-        if self.n_workers > 1 or self.multi_process:
+        sharded = self.n_workers > 1 or jax.process_count() > 1
+        if sharded:
             parallel.worker_devices(self.n_workers)  # enough devices, in every process
         self.local_envs = cfg.n_envs // self.n_workers
         self.local_batch = cfg.batch_size // self.n_workers
@@ -117,9 +117,8 @@ class Trainer:
             if cfg.icm
             else None
         )
-        axis = AXIS if self.n_workers > 1 or self.multi_process else None
-        self._axis = axis
-        if self.n_workers > 1 or self.multi_process:
+        self._axis = AXIS if sharded else None
+        if sharded:
             m = parallel.mesh(self.n_workers)
             self._cycle = self._sharded(self._cycle_local, m)
             self._test = self._sharded(self._test_local, m)
