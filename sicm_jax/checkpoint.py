@@ -17,11 +17,8 @@ from __future__ import annotations
 import json
 import logging
 import os
-import re
 import shutil
 import sys
-import tempfile
-import time
 from typing import Any
 
 import jax
@@ -38,39 +35,27 @@ def _buffer_capacity(meta: Any) -> int:
     return int(tree["buffer"]["data"]["obs"].shape[-3])
 
 
-CLOSED_LOOP = re.compile(
-    r"Traceback \(most recent call last\):\n(?:  .*\n)*RuntimeError: Event loop is closed\n"
-)
+def _is_closed_loop_error(unraisable: Any) -> bool:
+    error = unraisable.exc_value
+    return isinstance(error, RuntimeError) and str(error) == "Event loop is closed"
 
 
-class _CapturedStderr:
-    """File descriptor 2 redirected to a temporary file while orbax writes. When a
-    write fails (disk full, a file size limit), orbax's event loop closes while
-    tensorstore's other writes are in flight; as those finish, tensorstore calls back
-    into the closed loop and prints a bare "Event loop is closed" traceback from C++,
-    one per write, which no logger or hook can hold back. Everything else is replayed."""
+def _drop_closed_loop_errors() -> None:
+    """After a failed write (disk full, a file size limit) orbax closes its event loop
+    while tensorstore's other writes are in flight; as each finishes, its callback into
+    the closed loop raises "Event loop is closed", which Python reports through
+    `sys.unraisablehook`, one traceback per write, seconds later on a slow machine.
+    Those say nothing the error does not: drop them, pass every other report on."""
+    previous = sys.unraisablehook
+    if getattr(previous, "drops_closed_loop_errors", False):
+        return
 
-    def __enter__(self) -> _CapturedStderr:
-        sys.stderr.flush()
-        self._file = tempfile.TemporaryFile()
-        self._saved = os.dup(2)
-        os.dup2(self._file.fileno(), 2)
-        return self
+    def hook(unraisable: Any) -> None:
+        if not _is_closed_loop_error(unraisable):
+            previous(unraisable)
 
-    def __exit__(self, *exc: object) -> None:
-        sys.stderr.flush()
-        os.dup2(self._saved, 2)
-        os.close(self._saved)
-
-    def replay(self, drop_closed_loop_tracebacks: bool) -> None:
-        self._file.seek(0)
-        text = self._file.read().decode(errors="replace")
-        self._file.close()
-        if drop_closed_loop_tracebacks:
-            text = CLOSED_LOOP.sub("", text)
-        if text:
-            sys.stderr.write(text)
-            sys.stderr.flush()
+    hook.drops_closed_loop_errors = True  # type: ignore[attr-defined]
+    sys.unraisablehook = hook
 
 
 def best_epoch(history: list[dict[str, Any]]) -> int | None:
@@ -109,15 +94,13 @@ class Checkpointer:
         levels = [lg.level for lg in loggers]
         for lg in loggers:
             lg.setLevel(logging.CRITICAL)
-        with _CapturedStderr() as captured:
-            try:
-                self.manager.save(epoch, args=ocp.args.StandardSave(state))
-                self.manager.wait_until_finished()
-                failure = None
-            except Exception as e:  # the loggers stay quiet: orbax's tasks log when collected
-                failure = str(e).rsplit(": ", 1)[-1].split(" [")[0][:120]
-                time.sleep(0.5)  # the writes still in flight fail and call back meanwhile
-        captured.replay(drop_closed_loop_tracebacks=failure is not None)
+        _drop_closed_loop_errors()  # before: a write in flight may fail before save raises
+        try:
+            self.manager.save(epoch, args=ocp.args.StandardSave(state))
+            self.manager.wait_until_finished()
+            failure = None
+        except Exception as e:  # the loggers stay quiet: orbax's tasks log when collected
+            failure = str(e).rsplit(": ", 1)[-1].split(" [")[0][:120]
         if failure is not None:
             raise CheckpointWriteError(
                 f"could not write the checkpoint of epoch {epoch} in {self.directory} "

@@ -13,6 +13,7 @@ import re
 import resource
 import signal
 import subprocess
+import sys
 import time
 
 import numpy as np
@@ -125,6 +126,38 @@ def test_a_full_disk_ends_with_one_line_and_the_same_command_resumes(uninterrupt
     assert metric_rows(out) == metric_rows(uninterrupted[0])
     want, got = policy_arrays(uninterrupted[0]), policy_arrays(out)
     assert all(np.array_equal(want[k], got[k]) for k in want)
+
+
+_FAILING_SAVE = """
+import resource, sys, time
+import jax
+from sicm_jax.checkpoint import Checkpointer
+from sicm_jax.cli import CheckpointWriteError
+state = {f"a{i}": jax.random.normal(jax.random.key(i), (300_000,)) for i in range(20)}
+limit = 256 * 1024
+resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+try:
+    Checkpointer(sys.argv[1]).save(1, state)
+except CheckpointWriteError as e:
+    print(e, flush=True)
+time.sleep(3)  # the writes in flight fail meanwhile and report their closed loop
+"""
+
+
+def test_a_failed_checkpoint_write_reports_nothing_but_its_error(tmp_path):
+    """Orbax's writes of 20 incompressible arrays, each past a file size limit: the save
+    raises CheckpointWriteError, and the other writes, failing over the next seconds
+    (tensorstore calling back into orbax's closed event loop), print nothing."""
+    done = subprocess.run(
+        [sys.executable, "-c", _FAILING_SAVE, str(tmp_path / "ckpt")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "could not write the checkpoint of epoch 1" in done.stdout, done.stdout
+    assert "File too large" in done.stdout
+    assert done.stderr == "", done.stderr[-3000:]
 
 
 def _kept_the_last_and_the_best(out: str) -> None:
