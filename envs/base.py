@@ -11,12 +11,15 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import hashlib
+import json
 from importlib import resources
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import mujoco
+import numpy as np
 from flax import struct
 
 from envs._mjx import mjx
@@ -191,6 +194,17 @@ class FetchEnv:
         clone = copy.copy(self)
         clone.mjx_model = mjx_model
         return clone
+
+    def fingerprint(self) -> str:
+        """A short hash of what decides this env's physics and task semantics: the
+        compiled MuJoCo model it was built from (every parameter, in MuJoCo's binary
+        format) and its FetchConfig. A run records it, so that resuming on changed
+        physics (an edited scene XML, another sim_dt) is caught instead of mixing two."""
+        blob = np.empty(mujoco.mj_sizeModel(self.mj_model), np.uint8)
+        mujoco.mj_saveModel(self.mj_model, None, blob)
+        digest = hashlib.sha256(blob.tobytes())
+        digest.update(json.dumps(dataclasses.asdict(self.config), sort_keys=True).encode())
+        return digest.hexdigest()[:16]
 
     @property
     def unwrapped(self) -> FetchEnv:

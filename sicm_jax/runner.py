@@ -5,6 +5,8 @@ benchmark scripts are thin layers over `run`.
 
 Layout of `out_dir`:
     config.json        the resolved TrainConfig (what ran, every default filled in)
+    env.json           the env's fingerprint and settings: a resume on other physics
+                       (an edited scene XML, another sim_dt) is refused
     metrics.jsonl      one line per finished epoch, per-seed values as lists; `tests`
                        lists the epoch's test rounds (one per test_every cycles) with the
                        training episodes before each; `stopped` (last line) says why a
@@ -96,6 +98,40 @@ def _check_same_run(out_dir: str, config: TrainConfig, ignore: set[str] = frozen
             f"{out_dir} holds a run with a different config ({lines}); resume it with the same "
             "settings or choose another out_dir"
         )
+
+
+def _check_same_env(out_dir: str, env: Any, saved: bool, verbose: bool) -> dict[str, Any]:
+    """The env record of this run (`env.json`: the env's fingerprint and settings), after
+    checking that a run which saved anything resumes on the physics it started on: an
+    edited scene XML or other env settings would otherwise mix two envs in one run."""
+    env = env.unwrapped
+    record = {"fingerprint": env.fingerprint(), "config": dataclasses.asdict(env.config)}
+    record = json.loads(json.dumps(record))  # tuples as lists, as read back
+    path = os.path.join(out_dir, "env.json")
+    if not saved:
+        return record
+    try:
+        with open(path) as f:
+            old = json.load(f)
+    except FileNotFoundError:
+        if verbose:
+            print(
+                f"note: {out_dir} started before runs recorded their env (env.json); "
+                f"recording today's ({record['fingerprint']}) without a check",
+                file=sys.stderr,
+            )
+        return record
+    if old.get("fingerprint") != record["fingerprint"]:
+        changed = sorted(
+            k for k, v in record["config"].items() if old.get("config", {}).get(k) != v
+        )
+        what = f"its settings {', '.join(changed)}" if changed else "its model (envs/xmls)"
+        raise ValueError(
+            f"{out_dir} holds a run on other env physics: env fingerprint "
+            f"{old.get('fingerprint')} when it started, {record['fingerprint']} now ({what} "
+            "changed); resume it with the code it started on, or choose another out_dir"
+        )
+    return record
 
 
 class _Interrupt:
@@ -301,12 +337,19 @@ def run(
     except ValueError:
         ckpt.close()
         raise
+    trainer = make_train(config).trainer
+    saved_any = bool(start) or PartialEpoch(os.path.join(out_dir, "partial_epoch")).position()
+    try:
+        env_record = _check_same_env(out_dir, trainer.env, bool(saved_any), verbose=primary)
+    except ValueError:
+        ckpt.close()
+        raise
     metrics_path = os.path.join(out_dir, "metrics.jsonl")
     history = _read_history(metrics_path, start, verbose=primary)
     distributed.barrier("read the run directory")  # before process 0 rewrites it
     if primary:
         _write_atomic(os.path.join(out_dir, "config.json"), json.dumps(config.to_dict(), indent=2))
-    trainer = make_train(config).trainer
+        _write_atomic(os.path.join(out_dir, "env.json"), json.dumps(env_record, indent=2))
 
     stopped = stop_reason(history, config)
     if stopped and "stopped" not in history[-1]:

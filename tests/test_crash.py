@@ -11,6 +11,7 @@ import json
 import os
 import re
 import resource
+import shutil
 import signal
 import subprocess
 import sys
@@ -158,6 +159,33 @@ def test_a_failed_checkpoint_write_reports_nothing_but_its_error(tmp_path):
     assert "could not write the checkpoint of epoch 1" in done.stdout, done.stdout
     assert "File too large" in done.stdout
     assert done.stderr == "", done.stderr[-3000:]
+
+
+def test_a_run_refuses_to_resume_on_other_env_physics(uninterrupted, tmp_path):
+    """env.json records the env's fingerprint: a run whose recorded physics differs from
+    today's env (as after an edited scene XML) is refused with one line, exit 2, and
+    nothing in it rewritten; a run from before env.json existed resumes with a note."""
+    out = str(tmp_path / "run")
+    shutil.copytree(uninterrupted[0], out)
+    path = os.path.join(out, "env.json")
+    with open(path) as f:
+        record = json.load(f)
+    assert record["config"]["scene"] == "reach" and len(record["fingerprint"]) == 16
+    with open(path, "w") as f:
+        json.dump({**record, "fingerprint": "0123456789abcdef"}, f)
+    before = {n: os.path.getmtime(os.path.join(out, n)) for n in ("config.json", "metrics.jsonl")}
+    refused = run_cli(out)
+    lines = [line for line in refused.stderr.splitlines() if line.strip()]
+    assert refused.returncode == 2 and len(lines) == 1, refused.stderr[-3000:]
+    assert "other env physics" in lines[0] and "0123456789abcdef" in lines[0]
+    assert record["fingerprint"] in lines[0]
+    assert before == {n: os.path.getmtime(os.path.join(out, n)) for n in before}
+    os.remove(path)
+    done = run_cli(out)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "started before runs recorded their env" in done.stderr
+    with open(path) as f:
+        assert json.load(f) == record
 
 
 def _kept_the_last_and_the_best(out: str) -> None:

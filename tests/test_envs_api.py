@@ -143,3 +143,26 @@ def test_observation_layout_adds_up(task):
     assert sum(n for _, n in envs.OBSERVATION_LAYOUT[task]) == env.observation_dim
     assert envs.GOAL_SIZE == env.goal_size and envs.ACTION_SIZE == env.action_size
     assert envs.ACTION_SCALE == env.config.action_scale
+
+
+def test_fingerprint_follows_the_physics_and_the_settings(tmp_path):
+    """Runs record env.fingerprint() to refuse resuming on other physics: it must be the
+    same for the same env in another process, and change with any model parameter
+    (here one contact pair's impedance) and with any env setting (here sim_dt)."""
+    import subprocess
+    import sys
+
+    push = envs.make("push")
+    again = subprocess.run(
+        [sys.executable, "-c", "import envs; print(envs.make('push').fingerprint())"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert again.stdout.strip() == push.fingerprint()
+    assert envs.make("push", sim_dt=0.004).fingerprint() != push.fingerprint()
+    assert envs.make("reach").fingerprint() != push.fingerprint()
+    edited = envs.make("push")
+    edited.mj_model.pair_solimp[-1, 0] -= 0.01  # the env's own model, as an edited XML
+    assert edited.fingerprint() != push.fingerprint()

@@ -32,7 +32,10 @@
     <pair geom1="robot0:l_fingertip" geom2="table0" condim="4" friction="1 1 0.05 0.01 0.01" margin="0.001" solref="-4723.6 -137.46" solimp="0.9857 0.9923 0.0055 0.5 2"/>
     <pair geom1="object0" geom2="table0_top" condim="3" friction="1 1 0.005 0.0001 0.0001" solref="0.02 1" solimp="0.9 0.95 0.001 0.5 2"/>
     <pair geom1="object0" geom2="floor0" condim="3" friction="1 1 0.005 0.0001 0.0001" solref="0.02 1" solimp="0.9 0.95 0.001 0.5 2"/>
-    <pair geom1="robot0:r_gripper_finger_link" geom2="object0" condim="4" friction="1 1 0.05 0.01 0.01" margin="0.001" solref="0.015 1" solimp="0.945 0.97 0.0055 0.5 2"/>
-    <pair geom1="robot0:l_gripper_finger_link" geom2="object0" condim="4" friction="1 1 0.05 0.01 0.01" margin="0.001" solref="0.015 1" solimp="0.945 0.97 0.0055 0.5 2"/>
+    <!-- Finger-block: the stock mixed parameters except solimp's dmin/dmax, 0.85 0.9
+         instead of 0.945 0.97, fitted to FetchPush-v4's block one step ahead
+         (benchmarks/fit_contact.py; envs/README.md, item 4). -->
+    <pair geom1="robot0:r_gripper_finger_link" geom2="object0" condim="4" friction="1 1 0.05 0.01 0.01" margin="0.001" solref="0.015 1" solimp="0.85 0.9 0.0055 0.5 2"/>
+    <pair geom1="robot0:l_gripper_finger_link" geom2="object0" condim="4" friction="1 1 0.05 0.01 0.01" margin="0.001" solref="0.015 1" solimp="0.85 0.9 0.0055 0.5 2"/>
   </contact>
 </mujoco>
