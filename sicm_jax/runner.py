@@ -125,13 +125,25 @@ def _check_same_env(out_dir: str, env: Any, saved: bool, verbose: bool) -> dict[
         changed = sorted(
             k for k, v in record["config"].items() if old.get("config", {}).get(k) != v
         )
-        what = f"its settings {', '.join(changed)}" if changed else "its model (envs/xmls)"
+        what = f"its settings {', '.join(changed)}" if changed else "its model: envs/xmls or MuJoCo"
         raise ValueError(
             f"{out_dir} holds a run on other env physics: env fingerprint "
             f"{old.get('fingerprint')} when it started, {record['fingerprint']} now ({what} "
             "changed); resume it with the code it started on, or choose another out_dir"
         )
     return record
+
+
+def count_compiled_chunk(bar: tqdm, n: int) -> None:
+    """Count the first chunk, whose time is mostly compilation, on a bar that said
+    "compiling": without a rate from it, and with the ETA timed from now, so the bar
+    never shows an estimate made from the compile time."""
+    if bar.disable:
+        return
+    bar.n += n
+    bar.initial = bar.last_print_n = bar.n
+    bar.start_t = bar.last_print_t = bar._time()
+    bar.set_postfix_str("")
 
 
 class _Interrupt:
@@ -338,9 +350,11 @@ def run(
         ckpt.close()
         raise
     trainer = make_train(config).trainer
-    saved_any = bool(start) or PartialEpoch(os.path.join(out_dir, "partial_epoch")).position()
+    saved = (
+        bool(start) or PartialEpoch(os.path.join(out_dir, "partial_epoch")).position() is not None
+    )
     try:
-        env_record = _check_same_env(out_dir, trainer.env, bool(saved_any), verbose=primary)
+        env_record = _check_same_env(out_dir, trainer.env, saved, verbose=primary)
     except ValueError:
         ckpt.close()
         raise
@@ -433,13 +447,13 @@ def run(
                     state, m = cycle_fns[n](state)
                     parts.append(m)
                     jax.block_until_ready(m)
-                    bar.update(n)
                     chunks_done += 1
                     if chunks_done == 1:
                         milestones["first_cycle"] = time.time()
-                        if not bar.disable:  # compiled: time the ETA from here
-                            bar.set_postfix_str("")
-                            bar.initial, bar.start_t = bar.n, bar._time()
+                    if chunks_done == 1:
+                        count_compiled_chunk(bar, n)
+                    else:
+                        bar.update(n)
                     if crash_after and chunks_done >= crash_after:
                         os._exit(3)  # simulated crash: no cleanup, nothing flushed
                     # every process stops at the same chunk, wherever the Ctrl-C arrived

@@ -289,3 +289,31 @@ def test_stop_at_success_ends_a_valid_resumable_run(finished_run, tmp_path):
     cont = cli(*CI_ARGS, f"out_dir={out}")
     assert cont.returncode == 0, cont.stderr[-3000:]
     assert [strip(r) for r in _rows(out)] == [strip(r) for r in whole]
+
+
+def test_the_progress_bar_never_estimates_from_the_compile_time():
+    """The first chunk's time is mostly compilation: counting it must leave the bar
+    without a rate or ETA from it, and the next chunk's rate is that chunk's alone.
+    Timed with real sleeps: a compile of 1 s, then 5 cycles in ~0.05 s."""
+    import io
+    import time
+
+    from tqdm.auto import tqdm
+
+    from sicm_jax.runner import count_compiled_chunk
+
+    out = io.StringIO()
+    bar = tqdm(total=50, file=out, mininterval=0, unit="cycle")
+    bar.set_postfix_str("compiling")
+    time.sleep(1.0)
+    count_compiled_chunk(bar, 5)
+    after_compile = out.getvalue().split("\r")[-1]
+    assert "5/50" in after_compile and "<?" in after_compile, after_compile
+    assert "compiling" not in after_compile and "s/cycle" not in after_compile
+    time.sleep(0.05)
+    bar.update(5)
+    frame = out.getvalue().split("\r")[-1]
+    bar.close()
+    assert "10/50" in frame, frame
+    rate = float(frame.split("cycle/s")[0].rsplit(" ", 1)[-1])  # "..., 98.5cycle/s]"
+    assert rate > 15, frame  # from the compile too it would be under 10 / 1.05 s
