@@ -168,6 +168,7 @@ class PartialEpoch:
             shutil.rmtree(self._tmp, ignore_errors=True)
             os.makedirs(self._tmp)
         distributed.barrier("partial epoch: directory made")
+        _drop_closed_loop_errors()  # a failed write's other writes report nothing more
         checkpointer = ocp.StandardCheckpointer()
         try:
             checkpointer.save(os.path.join(self._tmp, "state"), state)
