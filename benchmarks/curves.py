@@ -23,7 +23,7 @@ import numpy as np
 from sicm_jax import cli
 from sicm_jax import experiments as ex
 from sicm_jax.plot import plot
-from sicm_jax.runner import run
+from sicm_jax.runner import run_or_report
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -48,9 +48,10 @@ def main(argv: list[str] | None = None) -> int:
         for r in experiment["runs"]
         if args.methods is None or r["method"] in args.methods
     ]
+    refused = 0
     if not args.collect_only:
         for r in runs:
-            run(ex.run_config(r), ex.run_dir(args.root, r), quiet=args.quiet)
+            refused += not run_or_report(ex.run_config(r), ex.run_dir(args.root, r), args.quiet)
     done = [r for r in runs if ex.read_log(ex.run_dir(args.root, r)) is not None]
     dirs = [ex.run_dir(args.root, r) for r in done]
     labels = [r.get("name") for r in done]
@@ -69,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{ex.run_name(r)}: {rows[-1]['episodes']:,} episodes, final test success "
             f"{np.mean(final):.3f} +- {np.std(final):.3f} over {len(final)} seeds"
         )
-    return 0
+    return 2 if refused else 0
 
 
 if __name__ == "__main__":

@@ -29,7 +29,7 @@ import time
 
 from sicm_jax import cli
 from sicm_jax import experiments as ex
-from sicm_jax.runner import run
+from sicm_jax.runner import run_or_report
 
 METHODS = ("ddpg_her", "ddpg_her_per", "ddpg_her_sicm")
 NAMES = {"ddpg_her": "DDPG+HER", "ddpg_her_per": "DDPG+HER+PER", "ddpg_her_sicm": "DDPG+HER+S-ICM"}
@@ -240,12 +240,15 @@ def main(argv: list[str] | None = None) -> int:
     experiment = ex.load_experiment(args.experiment)
     budget = ex.Budget(epochs=args.epochs, seeds=args.seeds)
     t0 = time.time()
+    refused = 0
     if not args.collect_only:
         for r in experiment["runs"]:
             if r["env"] in args.envs and r["method"] in args.methods:
                 r = budget.apply(r)
                 stop = {} if args.no_stop else stop_options(experiment, r, args.patience)
-                run(ex.run_config({**r, **stop}), ex.run_dir(args.root, r), quiet=args.quiet)
+                refused += not run_or_report(
+                    ex.run_config({**r, **stop}), ex.run_dir(args.root, r), args.quiet
+                )
     text, data = build_table(args.root, experiment, budget, args.envs)
     header = (
         f"# Table I reproduction\n\nCommand: `python benchmarks/table1.py {' '.join(argv if argv is not None else sys.argv[1:])}`  \n"
@@ -264,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
     with open(os.path.join(args.root, "table1.json"), "w") as f:
         json.dump({"budget": vars(budget), "data": data, "seconds": time.time() - t0}, f, indent=2)
     print(header + text)
-    return 0
+    return 2 if refused else 0
 
 
 if __name__ == "__main__":

@@ -576,3 +576,15 @@ def summary(result: RunResult) -> str:
             f"env={gym_id(c.env)} episodes=50"
         )
     return "\n".join(lines)
+
+
+def run_or_report(config: TrainConfig, out_dir: str, quiet: bool = False) -> bool:
+    """`run` for campaign scripts with many runs: a run refused for what its out_dir holds
+    (another config, other env physics) prints its one-line reason and returns False,
+    so the other runs go on; any other failure raises."""
+    try:
+        run(config, out_dir, quiet=quiet)
+    except ValueError as e:
+        print(f"error: {e}; skipped", file=sys.stderr)
+        return False
+    return True

@@ -317,3 +317,23 @@ def test_the_progress_bar_never_estimates_from_the_compile_time():
     assert "10/50" in frame, frame
     rate = float(frame.split("cycle/s")[0].rsplit(" ", 1)[-1])  # "..., 98.5cycle/s]"
     assert rate > 15, frame  # from the compile too it would be under 10 / 1.05 s
+
+
+def test_campaign_scripts_skip_a_refused_run_with_one_line(tmp_path, capsys):
+    """benchmarks/table1.py and curves.py run many runs through run_or_report: a run
+    whose out_dir holds another config is skipped with its reason, before any training
+    (the next runs go on); the out_dir is left as it was."""
+    from sicm_jax.config import TrainConfig
+    from sicm_jax.runner import run_or_report
+
+    out = tmp_path / "other"
+    out.mkdir()
+    other = TrainConfig(env="reach", method="ddpg_her", schedule="ci").resolve()
+    (out / "config.json").write_text(json.dumps(other.to_dict()))
+    mine = TrainConfig(env="reach", method="ddpg_her_sicm", schedule="ci")
+    assert run_or_report(mine, str(out), quiet=True) is False
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and err[0].endswith("; skipped")
+    assert "different config" in err[0] and "method" in err[0]
+    assert json.loads((out / "config.json").read_text()) == other.to_dict()
+    assert not (out / "metrics.jsonl").exists()
