@@ -36,12 +36,12 @@ def finger_block_pairs(model: mujoco.MjModel) -> list[int]:
     def name(g: int) -> str:
         return mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
 
-    return [
-        i
-        for i in range(model.npair)
-        if {"object0"} & {name(model.pair_geom1[i]), name(model.pair_geom2[i])}
-        and "finger_link" in name(model.pair_geom1[i]) + name(model.pair_geom2[i])
-    ]
+    pairs = []
+    for i in range(model.npair):
+        names = (name(model.pair_geom1[i]), name(model.pair_geom2[i]))
+        if "object0" in names and any("finger_link" in n for n in names):
+            pairs.append(i)
+    return pairs
 
 
 def with_finger_block_impedance(env, dmin: float, dmax: float):

@@ -343,17 +343,12 @@ def run(
     ckpt = Checkpointer(os.path.join(out_dir, "checkpoints"), keep=keep_checkpoints)
     start = ckpt.latest_epoch() or 0
     config = pin_start(config, out_dir, resuming=start > 0)
+    partial = PartialEpoch(os.path.join(out_dir, "partial_epoch"))
     try:
         # Nothing has run yet (no checkpoint): what is fixed at the start is decided anew.
         _check_same_run(out_dir, config, ignore=set() if start else {"per_beta_updates"})
-    except ValueError:
-        ckpt.close()
-        raise
-    trainer = make_train(config).trainer
-    saved = (
-        bool(start) or PartialEpoch(os.path.join(out_dir, "partial_epoch")).position() is not None
-    )
-    try:
+        trainer = make_train(config).trainer
+        saved = bool(start) or partial.position() is not None
         env_record = _check_same_env(out_dir, trainer.env, saved, verbose=primary)
     except ValueError:
         ckpt.close()
@@ -371,7 +366,6 @@ def run(
     if primary:
         _write_history(metrics_path, history)
 
-    partial = PartialEpoch(os.path.join(out_dir, "partial_epoch"))
     chunk = max(1, min(chunk_cycles, config.test_every))
     resume_at = partial.position()
     if resume_at is not None and (
@@ -450,7 +444,6 @@ def run(
                     chunks_done += 1
                     if chunks_done == 1:
                         milestones["first_cycle"] = time.time()
-                    if chunks_done == 1:
                         count_compiled_chunk(bar, n)
                     else:
                         bar.update(n)
