@@ -1,12 +1,14 @@
 """What every command line here shares: bad input ends with exit code 2 and one line
 saying what is wrong (argparse's default prints the whole usage block first), and
-Ctrl-C during a run ends it at a chunk boundary with exit code 130 (`RunInterrupted`).
+Ctrl-C (SIGINT) or SIGTERM during a run ends it at a chunk boundary with exit code 130
+or 143, as a shell reports those signals (`RunInterrupted`).
 Imports nothing heavy (no JAX), so `--help` and argument errors are fast."""
 
 from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 from typing import NoReturn
 
@@ -25,13 +27,18 @@ def first_line(error: BaseException) -> str:
 
 
 class RunInterrupted(Exception):
-    """Ctrl-C: the run stopped at a chunk boundary, after `cycle` of epoch `epoch`'s
-    cycles, and saved its state there (`out_dir/partial_epoch`)."""
+    """Ctrl-C (SIGINT) or SIGTERM (a scheduler's preemption): the run stopped at a chunk
+    boundary, after `cycle` of epoch `epoch`'s cycles, and saved its state there
+    (`out_dir/partial_epoch`). `exit_code` is 128 + the signal's number."""
 
-    def __init__(self, out_dir: str, epoch: int, cycle: int, n_cycles: int):
+    def __init__(
+        self, out_dir: str, epoch: int, cycle: int, n_cycles: int, signum: int = signal.SIGINT
+    ):
         self.out_dir, self.epoch, self.cycle = out_dir, epoch, cycle
+        self.exit_code = 128 + int(signum)
+        by = "" if signum == signal.SIGINT else f" by {signal.Signals(signum).name}"
         super().__init__(
-            f"interrupted in epoch {epoch} after cycle {cycle} of {n_cycles}; saved there "
+            f"interrupted{by} in epoch {epoch} after cycle {cycle} of {n_cycles}; saved there "
             f"({os.path.join(out_dir, 'partial_epoch')}): the same command resumes from "
             "that cycle, identically"
         )

@@ -5,10 +5,10 @@ runtime, gloo collectives on CPU): process 0 hosts the coordinator on localhost:
 each process gets `n_workers / N` host devices (SICM_CPU_DEVICES) as its workers. The
 overrides are those of `sicm_jax.run`; the same command resumes a stopped run.
 
-Ctrl-C stops every process at the same chunk boundary (each saves its part of the
-interrupted epoch). When one process fails, the others fail in their next collective
+Ctrl-C or SIGTERM (as a scheduler sends) is forwarded to every process: all stop at
+the same chunk boundary, and each saves its part of the interrupted epoch. When one process fails, the others fail in their next collective
 and exit; any still running `--grace` seconds later are killed. The exit code is 0 when
-all succeeded, 130 when the run was interrupted, otherwise the lowest-numbered failed
+all succeeded, 130 (SIGINT) or 143 (SIGTERM) when the run was interrupted, otherwise the lowest-numbered failed
 process's.
 
 On a cluster, start one `python -m sicm_jax.run ...` per process yourself, with
@@ -47,12 +47,16 @@ def commands(processes: int, port: int, overrides: list[str]) -> list[list[str]]
     ]
 
 
+INTERRUPTED = (130, 143)  # a run stopped and saved on SIGINT, SIGTERM
+
+
 def _exit_code(codes: list[int | None]) -> int:
     done = [c for c in codes if c is not None]
     if done and all(c == 0 for c in done) and len(done) == len(codes):
         return 0
-    if any(c == 130 for c in done):
-        return 130
+    stopped = [c for c in done if c in INTERRUPTED]
+    if stopped:
+        return stopped[0]
     failed = [c for c in done if c != 0]
     if not failed:
         return 1
@@ -90,7 +94,7 @@ def launch(processes: int, overrides: list[str], port: int | None = None, grace:
         first_failure = None
         while any(p.poll() is None for p in procs):
             codes = [p.poll() for p in procs]
-            if first_failure is None and any(c not in (None, 0, 130) for c in codes):
+            if first_failure is None and any(c not in (None, 0, *INTERRUPTED) for c in codes):
                 first_failure = time.monotonic()
             if first_failure is not None and time.monotonic() - first_failure > grace:
                 for k, p in enumerate(procs):

@@ -243,7 +243,7 @@ def _run(argv: list[str], config: TrainConfig, options: dict[str, Any]) -> int:
         _train(config, options)
     except RunInterrupted as e:
         print(_resume_hint(argv, e), file=sys.stderr)
-        return 130
+        return e.exit_code
     except (CheckpointWriteError, ValueError, OSError) as e:
         print(_expected_failure(e), file=sys.stderr)
         if isinstance(e, CheckpointWriteError):
@@ -269,7 +269,7 @@ def _run_in_group(argv: list[str], config: TrainConfig, options: dict[str, Any])
         _train(config, options)
     except RunInterrupted as e:  # every process stopped at the same chunk
         print(_resume_hint(argv, e), file=sys.stderr)
-        return 130
+        return e.exit_code
     except Exception as e:  # noqa: BLE001 - any failure ends this process of the group
         first = first_line(e)
         if isinstance(e, DistributedError) or distributed.lost_contact(e):

@@ -147,24 +147,39 @@ def count_compiled_chunk(bar: tqdm, n: int) -> None:
 
 
 class _Interrupt:
-    """The first Ctrl-C (SIGINT) asks the run to stop at the next chunk boundary; a
-    second one interrupts at once. Only in the main thread (signal handlers live there)."""
+    """The first Ctrl-C (SIGINT) or SIGTERM asks the run to stop at the next chunk
+    boundary, where it saves. A second Ctrl-C interrupts at once; more SIGTERMs do not
+    (a scheduler may send one to every process and a launcher forward another: the save
+    must still happen, and a scheduler that will not wait sends SIGKILL). Only in the
+    main thread (signal handlers live there)."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
     def __init__(self):
-        self.requested = False
-        self._old = None
+        self.signum: int | None = None  # the first signal received
+        self._old = {}
         if threading.current_thread() is threading.main_thread():
-            self._old = signal.signal(signal.SIGINT, self._handle)
+            self._old = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
+
+    @property
+    def requested(self) -> bool:
+        return self.signum is not None
 
     def _handle(self, signum, frame):
         if self.requested:
-            raise KeyboardInterrupt
-        self.requested = True
-        print("\nstopping at the next chunk boundary (Ctrl-C again to abort now)", file=sys.stderr)
+            if signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            return
+        self.signum = signum
+        how = "Ctrl-C again" if signum == signal.SIGINT else "Ctrl-C"
+        name = signal.Signals(signum).name
+        print(
+            f"\n{name}: stopping at the next chunk boundary ({how} to abort now)", file=sys.stderr
+        )
 
     def restore(self) -> None:
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
+        for s, h in self._old.items():
+            signal.signal(s, h)
 
 
 def _kill_point(epoch: int) -> str | None:
@@ -463,7 +478,9 @@ def run(
                             "chunk_cycles": chunk,
                         }
                         partial.save(position, state, parts, tests, write_files=primary)
-                        raise RunInterrupted(out_dir, epoch, done, config.n_cycles)
+                        # a process the signal did not reach stops as its peers do, by SIGINT's code
+                        signum = interrupt.signum or signal.SIGINT
+                        raise RunInterrupted(out_dir, epoch, done, config.n_cycles, signum)
                 if r < len(tests):  # this round's test ran before the Ctrl-C
                     continue
                 state, test = test_fn(state)

@@ -3,7 +3,8 @@ moments, during a metrics append and during a checkpoint write, and resumed with
 same command each time. The final metrics (wall times aside) and exported policies are
 bit-identical to an uninterrupted run's, and its TensorBoard events hold every epoch once.
 Ctrl-C saves the state at the chunk boundary where it stops, inside the epoch, and the
-same command resumes from there. Multi-seed, PER + S-ICM, 2 workers."""
+same command resumes from there; SIGTERM does the same (its end-to-end test is the
+multi-process one, through the launcher). Multi-seed, PER + S-ICM, 2 workers."""
 
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ import sys
 import time
 
 import numpy as np
+import pytest
 from crash_runs import (
     cli_command,
     count_lines,
@@ -93,6 +95,33 @@ def test_ctrl_c_saves_inside_the_epoch_says_how_to_resume_exits_130_and_resumes_
     assert metric_rows(out) == metric_rows(uninterrupted[0])
     want, got = policy_arrays(uninterrupted[0]), policy_arrays(out)
     assert all(np.array_equal(want[k], got[k]) for k in want)
+
+
+def test_sigterm_stops_like_ctrl_c_and_a_repeat_does_not_abort():
+    """The runner's handler, with real signals to this process: SIGTERM (a scheduler's
+    preemption) asks for the same stop-and-save as Ctrl-C; a second SIGTERM (from the
+    scheduler and a launcher both) changes nothing; a Ctrl-C after it aborts at once.
+    The interrupted run's exit code is 128 + the signal, as a shell reports it."""
+    from sicm_jax.cli import RunInterrupted
+    from sicm_jax.runner import _Interrupt
+
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    interrupt = _Interrupt()
+    try:
+        assert not interrupt.requested
+        os.kill(os.getpid(), signal.SIGTERM)  # handled before the next bytecode
+        assert interrupt.requested and interrupt.signum == signal.SIGTERM
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert interrupt.signum == signal.SIGTERM
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)
+    finally:
+        interrupt.restore()
+    assert before == {s: signal.getsignal(s) for s in before}
+    term = RunInterrupted("/r", 3, 2, 4, signal.SIGTERM)
+    assert term.exit_code == 143 and str(term).startswith("interrupted by SIGTERM in epoch 3")
+    ctrl_c = RunInterrupted("/r", 3, 2, 4)
+    assert ctrl_c.exit_code == 130 and str(ctrl_c).startswith("interrupted in epoch 3 after")
 
 
 def test_a_full_disk_ends_with_one_line_and_the_same_command_resumes(uninterrupted, tmp_path):

@@ -2,8 +2,8 @@
 two processes with one device each, gloo collectives, against the same run in one
 process with two devices (crash_runs.ARGS: n_workers=2). One process is killed
 mid-epoch: the other exits at once with one error line. Restarting both (with the
-launcher) resumes; a Ctrl-C to the launcher stops both at the same chunk, and the next
-launch resumes there. The end is bit-identical to the one-process run: metrics,
+launcher) resumes; a SIGTERM to the launcher (a scheduler's preemption) stops both at
+the same chunk, and the next launch resumes there. The end is bit-identical to the one-process run: metrics,
 policies, TensorBoard events, and only process 0 wrote the run's files."""
 
 from __future__ import annotations
@@ -54,7 +54,7 @@ def _own_lines(text: str) -> list[str]:
     return [line for line in text.splitlines() if line.strip() and not line.startswith("[Gloo]")]
 
 
-def test_two_processes_equal_one_survive_a_lost_process_and_a_ctrl_c_and_resume_exactly(
+def test_two_processes_equal_one_survive_a_lost_process_and_a_sigterm_and_resume_exactly(
     uninterrupted, tmp_path
 ):
     reference, _ = uninterrupted
@@ -78,16 +78,17 @@ def test_two_processes_equal_one_survive_a_lost_process_and_a_ctrl_c_and_resume_
     assert count_lines(metrics) == 1  # epoch 1, written once (by process 0)
     assert metric_rows(out) == metric_rows(reference)[:1]
 
-    # 2. Both restarted by the launcher; Ctrl-C once epoch 2 is written.
+    # 2. Both restarted by the launcher; SIGTERM (forwarded) once epoch 2 is written.
     launcher = _launch(out)
     deadline = time.monotonic() + 900
     while time.monotonic() < deadline and launcher.poll() is None and count_lines(metrics) < 2:
         time.sleep(0.02)
-    launcher.send_signal(signal.SIGINT)
+    launcher.send_signal(signal.SIGTERM)
     stdout, stderr = launcher.communicate(timeout=900)
-    assert launcher.returncode == 130, stderr[-3000:]
+    assert launcher.returncode == 143, stderr[-3000:]
     assert stderr.count("resuming") == 1  # process 0 says it, process 1 does not
-    assert stderr.count("interrupted in epoch 3 after cycle") == 2  # both, at the same cycle
+    stops = re.findall(r"interrupted by SIGTERM in epoch 3 after cycle (\d)", stderr)
+    assert len(stops) == 2 and stops[0] == stops[1], stderr[-3000:]  # both, the same cycle
     assert os.path.exists(os.path.join(out, "partial_epoch", "position.json"))
 
     # 3. Launched again: resumes inside epoch 3 and runs to the end.
@@ -142,6 +143,7 @@ def test_the_launcher_reports_success_an_interrupt_or_the_first_failed_process()
 
     assert _exit_code([0, 0]) == 0
     assert _exit_code([130, 130]) == 130
+    assert _exit_code([143, 143]) == 143 and _exit_code([143, 1]) == 143  # SIGTERM: saved
     assert _exit_code([1, 3]) == 1 and _exit_code([0, 2]) == 2
     assert _exit_code([0, None]) == 1  # one never finished: not a success
     assert _exit_code([0, -9]) == 137  # SIGKILLed, as a shell reports it
