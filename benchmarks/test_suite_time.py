@@ -8,6 +8,10 @@ everything). Saves the total, the pass/fail counts and the slowest tests.
     python benchmarks/test_suite_time.py                 # the cache as it is
     python benchmarks/test_suite_time.py --cache empty   # a cold start
     python benchmarks/test_suite_time.py --cache none
+    python benchmarks/test_suite_time.py --workers 0     # in one process, no pytest-xdist
+
+The README's command runs pytest-xdist workers (`-n auto`: one per core, at most 4;
+tests/conftest.py schedules them); `--workers N` passes `-n N` instead.
 """
 
 from __future__ import annotations
@@ -32,9 +36,12 @@ def main(argv: list[str] | None = None) -> int:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     p.add_argument("--cache", choices=["as-is", "empty", "none"], default="as-is")
+    p.add_argument("--workers", default=None, help="pytest -n: a count, or auto (the default)")
     p.add_argument("--out", default=None, help="default benchmarks/results/test_suite_{cache}.json")
     args = p.parse_args(argv)
-    out = args.out or os.path.join(ROOT, "benchmarks", "results", f"test_suite_{args.cache}.json")
+    name = args.cache if args.workers is None else f"{args.cache}_n{args.workers}"
+    out = args.out or os.path.join(ROOT, "benchmarks", "results", f"test_suite_{name}.json")
+    workers = [] if args.workers is None else ["-n", args.workers]
     env = {k: v for k, v in os.environ.items() if k != "TF_CPP_MIN_LOG_LEVEL"}
     with tempfile.TemporaryDirectory() as tmp:
         if args.cache == "empty":
@@ -44,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
             env["SICM_NO_COMPILATION_CACHE"] = "1"
         t0 = time.time()
         proc = subprocess.run(
-            [sys.executable, "-m", "pytest", "-q", "--durations=15"],
+            [sys.executable, "-m", "pytest", "-q", "--durations=25", *workers],
             cwd=ROOT,
             env=env,
             capture_output=True,
@@ -69,14 +76,23 @@ def main(argv: list[str] | None = None) -> int:
         }
     ]
     lines = [
-        f"python -m pytest -q, compilation cache {args.cache}: {wall / 60:.1f} min, "
+        f"python -m pytest -q {' '.join(workers)}, compilation cache {args.cache}: "
+        f"{wall / 60:.1f} min, "
         f"exit {proc.returncode}, {counts}",
         "",
         "| seconds | phase | test |",
         "|---:|---|---|",
         *[f"| {s} | {w} | {t} |" for s, w, t in slowest],
     ]
-    report.save("test_suite_time.py", argv, out, rows, lines, summary=text.splitlines()[-1])
+    report.save(
+        "test_suite_time.py",
+        argv,
+        out,
+        rows,
+        lines,
+        summary=text.splitlines()[-1],
+        xdist_workers=args.workers or f"auto: {max(1, min(os.cpu_count() or 1, 4))}",
+    )
     return proc.returncode
 
 

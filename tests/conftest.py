@@ -7,7 +7,10 @@ import envs  # noqa: F401  (XLA flags and log level: before JAX loads)
 
 # isort: split
 
+import fcntl
 import functools
+import os
+import pickle
 
 import jax
 import jax.numpy as jnp
@@ -87,11 +90,27 @@ def task(request) -> str:
     return request.param
 
 
-@pytest.fixture(scope="session")
-def reach_run(tmp_path_factory):
-    """One CLI-equivalent DDPG+HER run on Reach (400 episodes, 2 device workers when the
-    host has them), with TensorBoard events and a progress_fn recording its calls,
-    shared by the learning, logging, export and deployment tests: (result, out, calls)."""
+def once_per_session(tmp_path_factory, name: str, make):
+    """`make(out_dir)` run once per test session, by whichever pytest-xdist worker asks
+    first; the other workers wait for it (a file lock) and read its pickled result, so
+    the tests that share it can run on any worker."""
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent  # the session's own directory, above each worker's
+    result = root / f"{name}.pkl"
+    with open(root / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        if result.exists():
+            with open(result, "rb") as f:
+                return pickle.load(f)
+        value = make(str(root / name))
+        with open(f"{result}.tmp", "wb") as f:
+            pickle.dump(value, f)
+        os.replace(f"{result}.tmp", result)
+        return value
+
+
+def _reach_run(out: str):
     from sicm_jax import preset
     from sicm_jax.runner import run
 
@@ -99,7 +118,6 @@ def reach_run(tmp_path_factory):
     config = preset(
         "ddpg_her", env="reach", schedule="small", epochs=5, buffer_size=100_000, n_workers=workers
     )
-    out = str(tmp_path_factory.mktemp("reach_run") / "ddpg_her")
     calls = []
     result = run(
         config,
@@ -112,11 +130,47 @@ def reach_run(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
-def uninterrupted(tmp_path_factory):
-    """The crash tests' reference run (crash_runs.ARGS), uninterrupted: (out, stdout)."""
+def reach_run(tmp_path_factory):
+    """One CLI-equivalent DDPG+HER run on Reach (400 episodes, 2 device workers when the
+    host has them), with TensorBoard events and a progress_fn recording its calls,
+    shared by the learning, logging, export and deployment tests: (result, out, calls)."""
+    return once_per_session(tmp_path_factory, "reach_run", _reach_run)
+
+
+def _uninterrupted(out: str):
     from crash_runs import run_cli
 
-    out = str(tmp_path_factory.mktemp("crash") / "whole")
     res = run_cli(out)
     assert res.returncode == 0, res.stderr[-3000:]
     return out, res.stdout
+
+
+@pytest.fixture(scope="session")
+def uninterrupted(tmp_path_factory):
+    """The crash tests' reference run (crash_runs.ARGS), uninterrupted: (out, stdout)."""
+    return once_per_session(tmp_path_factory, "uninterrupted", _uninterrupted)
+
+
+# ------------------------------------------------------------- pytest-xdist workers
+def pytest_xdist_auto_num_workers(config) -> int:
+    """`-n auto` (pyproject's addopts): one worker per core, at most 4 (each holds its
+    own compiled programs, a few GB)."""
+    return max(1, min(os.cpu_count() or 1, 4))
+
+
+def _heavy_seconds(item) -> float:
+    mark = item.get_closest_marker("heavy")
+    return float(mark.kwargs.get("seconds", 0)) if mark else 0.0
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    """Order for `--dist loadfile` (each file runs on one worker, its fixtures and cached
+    programs with it): files by their `heavy` tests' estimated seconds, most first,
+    then the rest as collected, so that no long file starts last and keeps one worker
+    busy after the others are done."""
+    weight: dict = {}
+    first: dict = {}
+    for item in items:
+        weight[item.path] = weight.get(item.path, 0.0) + _heavy_seconds(item)
+        first.setdefault(item.path, len(first))
+    items.sort(key=lambda i: (-weight[i.path], first[i.path]))  # files stay contiguous

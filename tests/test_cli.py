@@ -140,6 +140,7 @@ def _rows(out):
         return [json.loads(line) for line in f]
 
 
+@pytest.mark.heavy(seconds=50)
 def test_run_writes_config_metrics_checkpoints_and_policy(finished_run):
     rows = _rows(finished_run)
     assert [r["epoch"] for r in rows] == [1, 2, 3]
@@ -173,6 +174,7 @@ def test_run_writes_config_metrics_checkpoints_and_policy(finished_run):
     assert os.path.exists(os.path.join(finished_run, "policy_seed2.npz"))
 
 
+@pytest.mark.heavy(seconds=97)
 def test_crash_mid_epoch_then_resume_equals_uninterrupted(finished_run, tmp_path):
     out = str(tmp_path / "crashed")
     crashed = cli(
@@ -191,6 +193,7 @@ def test_crash_mid_epoch_then_resume_equals_uninterrupted(finished_run, tmp_path
     assert all(np.array_equal(a[k], b[k]) for k in a.files)
 
 
+@pytest.mark.heavy(seconds=50)
 def test_half_written_checkpoint_is_ignored(finished_run, tmp_path):
     out = str(tmp_path / "extended")
     shutil.copytree(finished_run, out)
@@ -236,6 +239,7 @@ def test_changed_config_in_same_out_dir_is_refused(finished_run):
     assert res.returncode == 2 and "different config" in res.stderr and "method" in res.stderr
 
 
+@pytest.mark.heavy(seconds=102)
 def test_stop_at_success_ends_a_valid_resumable_run(finished_run, tmp_path):
     """A threshold chosen from the uninterrupted run's own test rounds: the stopped run
     must end at the epoch in which the rule first holds (found here by brute force),

@@ -52,6 +52,7 @@ def _kill_when_running(out: str, rng: np.random.Generator) -> bool:
     return alive
 
 
+@pytest.mark.heavy(seconds=50)
 def test_a_finished_run_says_what_it_made(uninterrupted):
     out, stdout = uninterrupted
     assert "test success per seed: final" in stdout and "best" in stdout
@@ -66,6 +67,7 @@ def test_a_finished_run_says_what_it_made(uninterrupted):
     )
 
 
+@pytest.mark.heavy(seconds=71)
 def test_ctrl_c_saves_inside_the_epoch_says_how_to_resume_exits_130_and_resumes_there(
     uninterrupted, tmp_path
 ):
@@ -124,6 +126,7 @@ def test_sigterm_stops_like_ctrl_c_and_a_repeat_does_not_abort():
     assert ctrl_c.exit_code == 130 and str(ctrl_c).startswith("interrupted in epoch 3 after")
 
 
+@pytest.mark.heavy(seconds=71)
 def test_a_full_disk_ends_with_one_line_and_the_same_command_resumes(uninterrupted, tmp_path):
     """A disk that fills during the first checkpoint, simulated by a file size limit
     (RLIMIT_FSIZE: writes past it fail with EFBIG, as ENOSPC would): exit code 2 and one
@@ -249,6 +252,7 @@ def test_checkpoints_keep_the_last_k_and_the_best_by_test(tmp_path):
         ckpt.close()
 
 
+@pytest.mark.heavy(seconds=104)
 def test_sigkill_at_random_moments_and_mid_write_then_resume_is_exact(uninterrupted, tmp_path):
     out = str(tmp_path / "killed")
     # 1. SIGKILL half-way through the append of epoch 1's metrics line

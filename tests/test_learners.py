@@ -271,6 +271,7 @@ def learner_run(request, tmp_path_factory):
     return run(config, out, quiet=True), out
 
 
+@pytest.mark.heavy(seconds=47)
 def test_td3_and_sac_with_her_solve_reach_and_deploy(learner_run):
     """>= 90% test success, and the exported file (numpy runner) acts as the learner's
     deterministic policy (SAC: tanh of its mean head)."""

@@ -9,6 +9,8 @@ import re
 import subprocess
 import sys
 
+import pytest
+
 # XLA/absl C++ log lines: severity letter, MMDD, time, thread, file:line]
 XLA_LINE = re.compile(r"^[WEF]\d{4} \d\d:\d\d:\d\d\.\d+ +\d+ [\w./-]+:\d+\]", re.M)
 
@@ -35,6 +37,7 @@ def _run(code: str, cache: str) -> subprocess.CompletedProcess:
     )
 
 
+@pytest.mark.heavy(seconds=34)
 def test_readme_example_logs_nothing_from_xla_in_either_import_order(tmp_path):
     cache = str(tmp_path / "xla_cache")
     jax_first = EXAMPLE.format(first="jax", second="envs")

@@ -191,6 +191,7 @@ def test_state_from_obs_inverts_the_observation(task, replay_episodes):
     )
 
 
+@pytest.mark.heavy(seconds=15)
 def test_scripted_controller_success_rates_match(task):
     """The physics test that matters: a feedback controller solves the task in FetchX-v4
     and in our env at comparable rates (>= 50 seeded episodes each)."""

@@ -23,14 +23,18 @@ def _config(method: str, **kw):
 
 
 @functools.cache
+def _vmapped_train():
+    """One jitted program for every vmapped run here (traced and compiled once)."""
+    return jax.jit(jax.vmap(make_train(_config("ddpg_her_per_sicm", seeds=2))))
+
+
+@functools.cache
 def _vmapped_run(keys_tuple):
-    train = make_train(_config("ddpg_her_per_sicm", seeds=2))
-    state, metrics = jax.jit(jax.vmap(train))(
-        jnp.stack([jax.random.PRNGKey(k) for k in keys_tuple])
-    )
+    state, metrics = _vmapped_train()(jnp.stack([jax.random.PRNGKey(k) for k in keys_tuple]))
     return jax.tree.map(np.asarray, metrics)
 
 
+@pytest.mark.heavy(seconds=84)
 def test_seeds_vmapped_her_per_sicm_solves_reach():
     m = _vmapped_run((0, 1))
     assert m["test_success"].shape == (2, EPOCHS)  # [seed, epoch]
@@ -41,6 +45,7 @@ def test_seeds_vmapped_her_per_sicm_solves_reach():
     assert np.all(np.abs(m["her_fraction"] - 0.8) < 0.02)
 
 
+@pytest.mark.heavy(seconds=124)
 def test_vmapped_seeds_are_independent_and_match_separate_runs():
     both, other = _vmapped_run((0, 1)), _vmapped_run((7, 1))
     # Changing seed 0 leaves seed 1's run bit-for-bit unchanged: nothing mixes seeds.
@@ -59,6 +64,7 @@ def test_vmapped_seeds_are_independent_and_match_separate_runs():
     assert alone["test_success"][-1] >= 0.9
 
 
+@pytest.mark.heavy(seconds=54)
 def test_her_solves_reach_on_two_device_workers(reach_run):
     result, out, _ = reach_run
     success = [r["test_success_mean"] for r in result.history]
@@ -110,6 +116,7 @@ def test_progress_fn_and_tensorboard_mirror_the_metrics_file(reach_run):
         assert scalars["perf/wall_time_s", row["episodes"]] == pytest.approx(row["wall_time_s"])
 
 
+@pytest.mark.heavy(seconds=42)
 def test_her_sicm_solves_reach():
     train = make_train(_config("ddpg_her_sicm", test_every=5))  # 2 test rounds per epoch
     tr = train.trainer
