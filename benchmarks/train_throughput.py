@@ -13,6 +13,8 @@ fresh processes so that each gets its own device count.
 
     python benchmarks/train_throughput.py [--envs reach push] [--seeds 1 5]
     python benchmarks/train_throughput.py --scaling --envs push --methods ddpg_her --seeds 1
+    python benchmarks/train_throughput.py --envs push --seeds 3 --no-share \\
+        --methods ddpg_her ddpg_her_sicm td3_her td3_her_sicm sac_her sac_her_sicm
 """
 
 from __future__ import annotations
@@ -64,15 +66,22 @@ def time_cycles(
     return best / n_cycles  # seconds per cycle
 
 
+def _share(x: float) -> str:
+    return "-" if x != x else f"{x:.0%}"  # NaN: not measured (--no-share)
+
+
 def _measure(args) -> list[dict]:
     rows = []
     for env in args.envs:
         for method in args.methods:
             for seeds in args.seeds:
                 t40 = time_cycles(env, method, seeds, 40, args.cycles, args.workers, args.repeats)
-                t1 = time_cycles(env, method, seeds, 1, args.cycles, args.workers, args.repeats)
-                u = max((t40 - t1) / 39, 0.0)
-                t_env = max(t1 - u, 0.0)
+                if args.no_share:  # one program per method: compute per epoch only
+                    t_env = u = float("nan")
+                else:
+                    t1 = time_cycles(env, method, seeds, 1, args.cycles, args.workers, args.repeats)
+                    u = max((t40 - t1) / 39, 0.0)
+                    t_env = max(t1 - u, 0.0)
                 row = {
                     "env": env,
                     "method": method,
@@ -90,7 +99,7 @@ def _measure(args) -> list[dict]:
                 if args.result is None:
                     print(
                         f"{env:6s} {method:16s} seeds {seeds}: cycle {t40:.2f}s  {row['env_steps_per_s']:7.0f} env steps/s  "
-                        f"{row['updates_per_s']:6.1f} updates/s (x1024)  env {row['env_share']:.0%} / updates {row['update_share']:.0%}",
+                        f"{row['updates_per_s']:6.1f} updates/s (x1024)  env {_share(row['env_share'])} / updates {_share(row['update_share'])}",
                         flush=True,
                     )
     return rows
@@ -101,6 +110,7 @@ def _layout(args, workers: int, processes: int) -> list[dict]:
     common = ["--envs", *args.envs, "--methods", *args.methods]
     common += ["--seeds", *map(str, args.seeds), "--cycles", str(args.cycles)]
     common += ["--repeats", str(args.repeats), "--workers", str(workers)]
+    common += ["--no-share"] if args.no_share else []
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     env["SICM_CPU_DEVICES"] = str(workers // processes)
     port = free_port()
@@ -130,6 +140,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--cycles", type=int, default=3)
     p.add_argument("--repeats", type=int, default=2)
+    p.add_argument(
+        "--no-share",
+        action="store_true",
+        help="skip the 1-update timing (the env / update split): half the compiles",
+    )
     p.add_argument(
         "--out", default=None, help="default benchmarks/results/train_throughput[_scaling].json"
     )
@@ -170,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
         lines.append(
             f"| {r['env']} | {r['method']} | {r['seeds']} | {r['workers']} | {r['processes']} | {r['cycle_s']:.2f} | "
             f"{r['env_steps_per_s']:,.0f} | {r['updates_per_s']:.1f} | "
-            f"{r['env_share']:.0%} | {r['update_share']:.0%} | {r['epoch_s_paper']:.0f} s |"
+            f"{_share(r['env_share'])} | {_share(r['update_share'])} | {r['epoch_s_paper']:.0f} s |"
         )
     if args.out is None:
         name = "train_throughput_scaling.json" if args.scaling else "train_throughput.json"
