@@ -37,7 +37,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--cache", choices=["as-is", "empty", "none"], default="as-is")
     p.add_argument("--workers", default=None, help="pytest -n: a count, or auto (the default)")
-    p.add_argument("--out", default=None, help="default benchmarks/results/test_suite_{cache}.json")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="default benchmarks/results/test_suite_{cache}[_n{workers}].json",
+    )
     args = p.parse_args(argv)
     name = args.cache if args.workers is None else f"{args.cache}_n{args.workers}"
     out = args.out or os.path.join(ROOT, "benchmarks", "results", f"test_suite_{name}.json")

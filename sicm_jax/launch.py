@@ -6,9 +6,10 @@ each process gets `n_workers / N` host devices (SICM_CPU_DEVICES) as its workers
 overrides are those of `sicm_jax.run`; the same command resumes a stopped run.
 
 Ctrl-C or SIGTERM (as a scheduler sends) is forwarded to every process: all stop at
-the same chunk boundary, and each saves its part of the interrupted epoch. When one process fails, the others fail in their next collective
-and exit; any still running `--grace` seconds later are killed. The exit code is 0 when
-all succeeded, 130 (SIGINT) or 143 (SIGTERM) when the run was interrupted, otherwise the lowest-numbered failed
+the same chunk boundary, and each saves its part of the interrupted epoch. When one
+process fails, the others fail in their next collective and exit; any still running
+`--grace` seconds later are killed. The exit code is 0 when all succeeded, 130 (SIGINT)
+or 143 (SIGTERM) when the run was interrupted, otherwise the lowest-numbered failed
 process's.
 
 On a cluster, start one `python -m sicm_jax.run ...` per process yourself, with
