@@ -119,12 +119,9 @@ def profile(args) -> tuple[list[dict], dict]:
     tree = jax.tree.map(lambda x: x[:, 0], state.tree)
     keys = jax.random.split(jax.random.PRNGKey(1), seeds)
 
-    def obs_goal(s, obs, goal):
-        return tr.obs_goal(s, obs, goal)
-
     def rollout(s, k):
         def explore(obs, kk):
-            x = obs_goal(s, obs["observation"], obs["desired_goal"])
+            x = tr.obs_goal(s, obs["observation"], obs["desired_goal"])
             return learner.explore(s.learner, x, kk)
 
         return run_episodes(env, explore, k, tr.local_envs)
@@ -145,7 +142,7 @@ def profile(args) -> tuple[list[dict], dict]:
         k_idx, k_rel = jax.random.split(k)
         ep, ti, weight = sampler.sample(b, t, k_idx, tr.local_batch, s.updates)
         r = her.relabel(b, k_rel, ep, ti, c.future_p, env.compute_reward)
-        x, x_next = obs_goal(s, r["obs"], r["goal"]), obs_goal(s, r["next_obs"], r["goal"])
+        x, x_next = tr.obs_goal(s, r["obs"], r["goal"]), tr.obs_goal(s, r["next_obs"], r["goal"])
         return {
             "obs": x,
             "action": r["action"],
