@@ -1,17 +1,21 @@
 """How long the README's quickstart takes to reach its first training cycle: cold (no
 persistent compilation cache, every program compiled), then with a fresh cache twice
-(the first run fills it, the second is warm). Each run is a fresh process running the
-quickstart command itself; the runner writes its milestones' wall-clock times
-(SICM_TIMINGS) and this script measures from the moment it starts the process:
+(the first run fills it, the second is warm), and warm once more with the trace cache
+off (`SICM_NO_TRACE_CACHE=1`: the process traces and lowers every program again to find
+it in the compilation cache, as before `sicm_jax.program_cache`). Each run is a fresh
+process running the quickstart command itself; the runner writes its milestones'
+wall-clock times (SICM_TIMINGS) and this script measures from the moment it starts the
+process:
 
     imports      until the run starts (Python, JAX, MJX, the package)
     first cycle  until the first chunk of cycles has run (compiles the cycle program)
     first epoch  until the first epoch is done (also compiles the test and epoch-end)
     total        until the process exits
 
-Then, in one more fresh process with the warm cache, where the time to the first
-cycle goes for the quickstart config: tracing (Python, JAX's vmap), lowering to
-StableHLO, and compiling (here: loading from the cache), per program.
+Then, in one more fresh process with the warm caches, where the time to the first
+cycle goes for the quickstart config, per program: without the trace cache, tracing
+(Python, JAX's vmap), lowering to StableHLO and compiling (here: loading from the
+compilation cache); with it, reading the stored program and compiling it (a load).
 
     python benchmarks/compile_time.py                # the quickstart: env=reach schedule=small epochs=5
     python benchmarks/compile_time.py --args env=push schedule=small epochs=1
@@ -60,7 +64,9 @@ def one_run(args: list[str], env: dict[str, str], tmp: str, name: str) -> dict[s
 
 
 def stages(args: list[str]) -> list[dict]:
-    """trace / lower / compile seconds of the runner's cycle and test programs."""
+    """Per program of the runner (cycles, test): trace / lower / compile seconds of a
+    plain `jax.jit`, then load / compile seconds of the same program from the trace
+    cache (`Trainer.program`, what the runner calls)."""
     import envs  # noqa: F401  (XLA flags, the cache: before JAX loads)
 
     # isort: split
@@ -73,18 +79,35 @@ def stages(args: list[str]) -> list[dict]:
     trainer = make_train(config).trainer
     state = trainer.init_seeds()
     chunk = max(1, min(options["chunk_cycles"], config.test_every))
-    cycles = jax.jit(jax.vmap(lambda s: trainer.cycles(s, chunk)))
-    test = jax.jit(jax.vmap(trainer.test))
+    programs = (
+        ("cycles", f"cycles_{chunk}", jax.vmap(lambda s: trainer.cycles(s, chunk))),
+        ("test", "test", jax.vmap(trainer.test)),
+    )
     rows = []
-    for name, fn in (("cycles", cycles), ("test", test)):
+    for label, name, fn in programs:
         t0 = time.perf_counter()
-        traced = fn.trace(state)
+        traced = jax.jit(fn).trace(state)
         t1 = time.perf_counter()
         lowered = traced.lower()
         t2 = time.perf_counter()
         lowered.compile()
         t3 = time.perf_counter()
-        rows.append({"program": name, "trace_s": t1 - t0, "lower_s": t2 - t1, "compile_s": t3 - t2})
+        program = trainer.program(name, fn)
+        loaded = program.lower(state)
+        t4 = time.perf_counter()
+        loaded.compile()
+        t5 = time.perf_counter()
+        rows.append(
+            {
+                "program": label,
+                "trace_s": t1 - t0,
+                "lower_s": t2 - t1,
+                "compile_s": t3 - t2,
+                "stored_load_s": t4 - t3,
+                "stored_compile_s": t5 - t4,
+                "stored_traced": program.traced,  # 0: it came from the trace cache
+            }
+        )
     return rows
 
 
@@ -105,7 +128,14 @@ def main(argv: list[str] | None = None) -> int:
         cold = {**base, "SICM_NO_COMPILATION_CACHE": "1"}
         cache = {**base, "SICM_COMPILATION_CACHE": os.path.join(tmp, "xla")}
         cache.pop("SICM_NO_COMPILATION_CACHE", None)
-        for name, env in (("cold", cold), ("filling_cache", cache), ("warm", cache)):
+        no_traces = {**cache, "SICM_NO_TRACE_CACHE": "1"}
+        cases = (
+            ("cold", cold),
+            ("filling_cache", cache),
+            ("warm", cache),
+            ("warm_no_trace_cache", no_traces),
+        )
+        for name, env in cases:
             row = {"case": name, **one_run(args.args, env, tmp, name)}
             rows.append(row)
             print(
@@ -135,14 +165,15 @@ def main(argv: list[str] | None = None) -> int:
         )
     lines += [
         "",
-        "warm cache, one fresh process: seconds per program",
+        "warm caches, one fresh process: seconds per program, without and with the trace cache",
         "",
-        "| program | trace | lower | compile (cache load) |",
-        "|---|---:|---:|---:|",
+        "| program | trace | lower | compile (cache load) | stored: read | stored: compile (cache load) |",
+        "|---|---:|---:|---:|---:|---:|",
     ]
     for r in split:
         lines.append(
-            f"| {r['program']} | {r['trace_s']:.1f} | {r['lower_s']:.1f} | {r['compile_s']:.1f} |"
+            f"| {r['program']} | {r['trace_s']:.1f} | {r['lower_s']:.1f} | {r['compile_s']:.1f} "
+            f"| {r['stored_load_s']:.1f} | {r['stored_compile_s']:.1f} |"
         )
     print()
     report.save(

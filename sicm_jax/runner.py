@@ -36,7 +36,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from envs import parallel
-from sicm_jax import distributed, export
+from sicm_jax import distributed, export, program_cache
 from sicm_jax.checkpoint import Checkpointer, PartialEpoch, best_epoch
 from sicm_jax.cli import RunInterrupted
 from sicm_jax.config import TrainConfig
@@ -421,9 +421,13 @@ def run(
 
     plan = epoch_plan(config.n_cycles, config.test_every, chunk)
     sizes = {n for chunks in plan for n in chunks}
-    cycle_fns = {n: jax.jit(jax.vmap(lambda s, n=n: trainer.cycles(s, n))) for n in sizes}
-    test_fn = jax.jit(jax.vmap(trainer.test))
-    end_fn = jax.jit(jax.vmap(trainer.end_epoch))
+    # jitted, their traces kept on disk: a resume or the next run skips the tracing
+    cycle_fns = {
+        n: trainer.program(f"cycles_{n}", jax.vmap(lambda s, n=n: trainer.cycles(s, n)))
+        for n in sizes
+    }
+    test_fn = trainer.program("test", jax.vmap(trainer.test))
+    end_fn = trainer.program("end_epoch", jax.vmap(trainer.end_epoch))
     crash_after = int(os.environ.get(CRASH_ENV, "0"))
     chunks_done = 0
     skip = resume_at["chunks"] if resume_at else 0
@@ -551,6 +555,7 @@ def run(
         print(summary(result))
     if os.environ.get(TIMINGS_ENV) and primary:
         milestones["end"] = time.time()
+        milestones["programs_traced"] = program_cache.traced_count()
         _write_atomic(os.environ[TIMINGS_ENV], json.dumps(milestones))
     return result
 

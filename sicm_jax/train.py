@@ -35,6 +35,7 @@ from sicm_jax import normalizer as norm
 from sicm_jax.config import TrainConfig
 from sicm_jax.icm import SICM, ICMState
 from sicm_jax.optim import pmean_tree
+from sicm_jax.program_cache import Program
 from sicm_jax.rollout import run_episodes
 
 AXIS = parallel.AXIS
@@ -88,6 +89,9 @@ class Trainer:
         cfg = config.resolve()
         self.config = cfg
         self.env = env if env is not None else envs.make(cfg.env)
+        # Traces go to disk only for a trainer built from its config alone (the key of
+        # `program`); an env passed in may be anything (a test's fault injection).
+        self.store_programs = env is None
         env = self.env
         self.horizon = env.episode_length
         self.n_workers = cfg.n_workers
@@ -109,6 +113,7 @@ class Trainer:
                 f"capacity must be in [{self.local_envs}, {self.max_capacity}] episodes, got {capacity}"
             )
         self.local_capacity = capacity
+        self._init_seeds: Program | None = None
         self.obs_goal_size = env.observation_dim + env.goal_size
         self.learner = learners.make(cfg, self.obs_goal_size, env.action_size)
         self.sampler = samplers.make(cfg, self.horizon)
@@ -397,7 +402,17 @@ class Trainer:
     def init_seeds(self) -> TrainState:
         """Initial states of all the config's seeds, stacked on a leading seed axis and
         placed on the workers' devices: the layout runs are trained and checkpointed in."""
-        return self.place(jax.jit(jax.vmap(self.init))(seed_keys(self.config)), seed_axis=True)
+        if self._init_seeds is None:
+            self._init_seeds = self.program("init_seeds", jax.vmap(self.init))
+        return self.place(self._init_seeds(seed_keys(self.config)), seed_axis=True)
+
+    def program(self, name: str, fn: Callable) -> Program:
+        """`jax.jit(fn)` for a function of this trainer, its trace kept on disk for the
+        next process (`program_cache`), keyed by the config and buffer allocation that
+        `fn` closes over. Set `store_programs = False` before the first call on a
+        trainer whose parts you replace (the key cannot see them)."""
+        key = {"config": self.config.to_dict(), "capacity": self.local_capacity}
+        return Program(fn, name, key, directory="default" if self.store_programs else None)
 
     def train(self, key: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:
         """The whole run: metrics have a leading epoch axis."""

@@ -1,5 +1,7 @@
 """The run command: argument errors, a real run on disk (metrics, config, checkpoints,
-exports), crash + resume equal to an uninterrupted run, half-written checkpoints."""
+exports), crash + resume equal to an uninterrupted run, half-written checkpoints, a
+stop at a test-success threshold. The real run is the crash tests' reference run
+(crash_runs.ARGS: 2 seeds on 2 workers, PER + S-ICM, TensorBoard on)."""
 
 from __future__ import annotations
 
@@ -11,23 +13,14 @@ import sys
 
 import numpy as np
 import pytest
+from crash_runs import ARGS, cli_command, metric_rows, policy_arrays, run_cli
 
 from sicm_jax.run import UsageError, parse
 
-# One short config shared by the end-to-end tests (few compiled programs).
-CI_ARGS = [
-    "env=reach",
-    "schedule=ci",
-    "epochs=3",
-    "method=ddpg_her_per_sicm",
-    "seed=2",  # learns within the first 2 of 3 epochs, so the stop test has a threshold
-    "buffer_size=20000",
-    "n_cycles=6",
-    "test_every=3",  # 2 test rounds per epoch, each after chunks of 2 + 1 cycles
-    "chunk_cycles=2",
-    "quiet=true",
-]
-CYCLES, ENVS, BATCHES, EPOCHS = 6, 4, 10, 3  # as in CI_ARGS and the ci schedule
+# The end-to-end tests share the crash tests' reference run (crash_runs.ARGS, the
+# `uninterrupted` fixture: one run, one set of compiled programs, for both files).
+CYCLES, ENVS, BATCHES, EPOCHS, WORKERS = 4, 4, 10, 4, 2  # as in ARGS and the ci schedule
+SEEDS = (0, 1)
 
 
 def cli(*args: str, env: dict | None = None, timeout: int = 900) -> subprocess.CompletedProcess:
@@ -118,17 +111,9 @@ def test_cli_exits_2_with_message_and_help_lists_options():
         assert f"\n  {key} " in help_.stdout
 
 
-@pytest.fixture(scope="module")
-def finished_run(tmp_path_factory):
-    out = str(tmp_path_factory.mktemp("runs") / "whole")
-    res = cli(*CI_ARGS, f"out_dir={out}")
-    assert res.returncode == 0, res.stderr[-3000:]
-    return out
-
-
 def _beta_means(epochs: int) -> np.ndarray:
     """Mean PER beta per epoch, written out: beta(n) = 0.4 + 0.6 min(n / H, 1) at update n,
-    H = the updates of the run as planned at its start (3 epochs)."""
+    H = the updates of the run as planned at its start (4 epochs)."""
     per_epoch = CYCLES * BATCHES
     n = np.arange(epochs * per_epoch)
     beta = 0.4 + 0.6 * np.minimum(n / (EPOCHS * per_epoch), 1.0)
@@ -140,10 +125,19 @@ def _rows(out):
         return [json.loads(line) for line in f]
 
 
-@pytest.mark.heavy(seconds=50)
-def test_run_writes_config_metrics_checkpoints_and_policy(finished_run):
-    rows = _rows(finished_run)
-    assert [r["epoch"] for r in rows] == [1, 2, 3]
+def _strip(row: dict, also: tuple[str, ...] = ()) -> dict:
+    return {k: v for k, v in row.items() if k not in ("wall_time_s", "env_steps_per_s", *also)}
+
+
+def _same_policies(a: str, b: str) -> bool:
+    want, got = policy_arrays(a), policy_arrays(b)
+    return want.keys() == got.keys() and all(np.array_equal(want[k], got[k]) for k in want)
+
+
+def test_run_writes_config_metrics_checkpoints_and_policy(uninterrupted):
+    out, _ = uninterrupted
+    rows = _rows(out)
+    assert [r["epoch"] for r in rows] == [1, 2, 3, 4]
     for key in (
         "episodes",
         "env_steps",
@@ -160,92 +154,100 @@ def test_run_writes_config_metrics_checkpoints_and_policy(finished_run):
     ):
         assert key in rows[-1], key
     per_epoch = CYCLES * ENVS
-    assert rows[-1]["episodes"] == EPOCHS * per_epoch and rows[-1]["env_steps"] == 3 * 24 * 50
-    # a test round every 3 cycles (12 episodes); the epoch's test_success is its last
-    assert [[t["episodes"] for t in r["tests"]] for r in rows] == [[12, 24], [36, 48], [60, 72]]
+    assert rows[-1]["episodes"] == EPOCHS * per_epoch and rows[-1]["env_steps"] == 4 * 16 * 50
+    # a test round every 2 cycles (8 episodes); the epoch's test_success is its last
+    assert [[t["episodes"] for t in r["tests"]] for r in rows] == [
+        [8, 16],
+        [24, 32],
+        [40, 48],
+        [56, 64],
+    ]
     assert all(r["test_success"] == r["tests"][-1]["test_success"] for r in rows)
-    with open(os.path.join(finished_run, "config.json")) as f:
+    assert all(len(r["test_success"]) == len(SEEDS) for r in rows)
+    with open(os.path.join(out, "config.json")) as f:
         cfg = json.load(f)
     assert cfg["env"] == "reach" and cfg["eta"] == 0.05 and cfg["gamma"] == pytest.approx(0.98)
-    # PER's beta horizon, pinned at the start: the run's 3 x 6 x 10 updates
+    # PER's beta horizon, pinned at the start: the run's 4 x 4 x 10 updates
     assert cfg["per_beta_updates"] == EPOCHS * CYCLES * BATCHES
-    np.testing.assert_allclose([r["per_beta"][0] for r in rows], _beta_means(3), rtol=1e-5)
-    assert sorted(os.listdir(os.path.join(finished_run, "checkpoints"))) == ["2", "3"]
-    assert os.path.exists(os.path.join(finished_run, "policy_seed2.npz"))
+    np.testing.assert_allclose([r["per_beta"][0] for r in rows], _beta_means(4), rtol=1e-5)
+    for seed in SEEDS:
+        assert os.path.exists(os.path.join(out, f"policy_seed{seed}.npz"))
+    # checkpoints kept: the last 2 epochs and the best by mean test success (a tie: the later)
+    success = [r["test_success_mean"] for r in rows]
+    best = max(e for e, v in enumerate(success, start=1) if v == max(success))
+    kept = {int(d) for d in os.listdir(os.path.join(out, "checkpoints")) if d.isdigit()}
+    assert kept == {EPOCHS - 1, EPOCHS, best}
 
 
-@pytest.mark.heavy(seconds=97)
-def test_crash_mid_epoch_then_resume_equals_uninterrupted(finished_run, tmp_path):
+@pytest.mark.heavy(seconds=60)
+def test_crash_mid_epoch_then_resume_equals_uninterrupted(uninterrupted, tmp_path):
     out = str(tmp_path / "crashed")
-    crashed = cli(
-        *CI_ARGS, f"out_dir={out}", env={"SICM_CRASH_AFTER_CHUNKS": "6"}
-    )  # 4 chunks per epoch: inside epoch 2, before its second test round
+    # 4 chunks of 1 cycle per epoch: the 6th ends inside epoch 2, before its 1st test round
+    crashed = run_cli(out, {"SICM_CRASH_AFTER_CHUNKS": "6"})
     assert crashed.returncode == 3
     assert [r["epoch"] for r in _rows(out)] == [1]
-    resumed = cli(*CI_ARGS, f"out_dir={out}")
+    resumed = run_cli(out)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
-    strip = lambda r: {k: v for k, v in r.items() if k not in ("wall_time_s", "env_steps_per_s")}  # noqa: E731
-    assert [strip(r) for r in _rows(out)] == [strip(r) for r in _rows(finished_run)]
-    a, b = (
-        np.load(os.path.join(out, "policy_seed2.npz")),
-        np.load(os.path.join(finished_run, "policy_seed2.npz")),
-    )
-    assert all(np.array_equal(a[k], b[k]) for k in a.files)
+    assert metric_rows(out) == metric_rows(uninterrupted[0])
+    assert _same_policies(out, uninterrupted[0])
 
 
-@pytest.mark.heavy(seconds=50)
-def test_half_written_checkpoint_is_ignored(finished_run, tmp_path):
+@pytest.mark.heavy(seconds=40)
+def test_half_written_checkpoint_is_ignored(uninterrupted, tmp_path):
+    whole = uninterrupted[0]
     out = str(tmp_path / "extended")
-    shutil.copytree(finished_run, out)
-    # A save of epoch 4 that died half-way: orbax's temporary directory with junk in it.
-    junk = os.path.join(out, "checkpoints", "4.orbax-checkpoint-tmp-1234567")
+    shutil.copytree(whole, out)
+    # A save of epoch 5 that died half-way: orbax's temporary directory with junk in it.
+    junk = os.path.join(out, "checkpoints", "5.orbax-checkpoint-tmp-1234567")
     os.makedirs(junk)
     with open(os.path.join(junk, "garbage"), "w") as f:
         f.write("not a checkpoint")
-    # ...and a metrics line for epoch 4 written before the crash.
+    # ...and a metrics line for epoch 5 written before the crash.
     with open(os.path.join(out, "metrics.jsonl"), "a") as f:
-        f.write(json.dumps({**_rows(out)[-1], "epoch": 4, "test_success": [-1.0]}) + "\n")
-    res = cli(*[a for a in CI_ARGS if not a.startswith("epochs=")], "epochs=4", f"out_dir={out}")
+        f.write(json.dumps({**_rows(out)[-1], "epoch": 5, "test_success": [-1.0, -1.0]}) + "\n")
+    args = [a for a in ARGS if not a.startswith("epochs=")]
+    res = cli(*args, "epochs=5", f"out_dir={out}")
     assert res.returncode == 0, res.stderr[-3000:]
     rows = _rows(out)
-    assert [r["epoch"] for r in rows] == [1, 2, 3, 4] and rows[-1]["test_success"] != [-1.0]
-    assert "4" in os.listdir(os.path.join(out, "checkpoints"))
+    assert [r["epoch"] for r in rows] == [1, 2, 3, 4, 5]
+    assert rows[-1]["test_success"] != [-1.0, -1.0]
+    assert "5" in os.listdir(os.path.join(out, "checkpoints"))
     # Extending keeps the already-run epochs and the beta schedule fixed at the start
-    # (3 epochs of updates: the same as a run started with epochs=3, so beta is 1 in epoch
-    # 4); the replay buffer, allocated for the 3 x 24 episodes, has grown to 4 x 24.
-    strip = lambda r: {k: v for k, v in r.items() if k not in ("wall_time_s", "env_steps_per_s")}  # noqa: E731
-    assert [strip(r) for r in rows[:3]] == [strip(r) for r in _rows(finished_run)]
+    # (4 epochs of updates: the same as a run started with epochs=4, so beta is 1 in epoch
+    # 5); the replay buffer, allocated for the 4 x 16 episodes, has grown to 5 x 16.
+    assert [_strip(r) for r in rows[:4]] == [_strip(r) for r in _rows(whole)]
     with open(os.path.join(out, "config.json")) as f:
         cfg = json.load(f)
-    assert cfg["epochs"] == 4 and cfg["per_beta_updates"] == EPOCHS * CYCLES * BATCHES
-    np.testing.assert_allclose([r["per_beta"][0] for r in rows], _beta_means(4), rtol=1e-5)
-    assert rows[-1]["per_beta"] == [1.0]
+    assert cfg["epochs"] == 5 and cfg["per_beta_updates"] == EPOCHS * CYCLES * BATCHES
+    np.testing.assert_allclose([r["per_beta"][0] for r in rows], _beta_means(5), rtol=1e-5)
+    assert rows[-1]["per_beta"] == [1.0, 1.0]
     from sicm_jax.checkpoint import Checkpointer
 
     ckpt = Checkpointer(os.path.join(out, "checkpoints"))
-    try:
-        assert ckpt.buffer_capacity(3) == 3 * CYCLES * ENVS
-        assert ckpt.buffer_capacity(4) == 4 * CYCLES * ENVS
+    try:  # episode slots per worker
+        assert ckpt.buffer_capacity(4) == 4 * CYCLES * ENVS // WORKERS
+        assert ckpt.buffer_capacity(5) == 5 * CYCLES * ENVS // WORKERS
     finally:
         ckpt.close()
 
 
-def test_changed_config_in_same_out_dir_is_refused(finished_run):
+def test_changed_config_in_same_out_dir_is_refused(uninterrupted):
+    out = uninterrupted[0]
+    before = _rows(out)
     res = cli(
-        *[a for a in CI_ARGS if not a.startswith("method=")],
-        "method=ddpg_her",
-        f"out_dir={finished_run}",
+        *[a for a in ARGS if not a.startswith("method=")], "method=ddpg_her", f"out_dir={out}"
     )
     assert res.returncode == 2 and "different config" in res.stderr and "method" in res.stderr
+    assert _rows(out) == before
 
 
-@pytest.mark.heavy(seconds=102)
-def test_stop_at_success_ends_a_valid_resumable_run(finished_run, tmp_path):
+@pytest.mark.heavy(seconds=90)
+def test_stop_at_success_ends_a_valid_resumable_run(uninterrupted, tmp_path):
     """A threshold chosen from the uninterrupted run's own test rounds: the stopped run
     must end at the epoch in which the rule first holds (found here by brute force),
     identical up to there, say why in its log, and continue exactly once the stop is
     lifted."""
-    whole = _rows(finished_run)
+    whole = _rows(uninterrupted[0])
     rounds = [(r["epoch"], float(np.mean(t["test_success"]))) for r in whole for t in r["tests"]]
 
     def fires(threshold, patience=2):
@@ -262,37 +264,35 @@ def test_stop_at_success_ends_a_valid_resumable_run(finished_run, tmp_path):
         (t, k)
         for k in (2, 1)
         for t in sorted({s for _, s in rounds if s > 0})
-        if fires(t, k) in (1, 2)
+        if fires(t, k) in range(1, EPOCHS)
     ]
     assert choices, f"no threshold stops the run before its last epoch: {rounds}"
     threshold, patience = max(choices, key=lambda c: (c[1], fires(*c), c[0]))
     stop_epoch = fires(threshold, patience)
     out = str(tmp_path / "stopped")
     args = [
-        *CI_ARGS,
-        f"out_dir={out}",
+        *cli_command(out),
         f"stop_at_success={threshold}",
         f"stop_patience={patience}",
     ]
-    res = cli(*args)
+    run = lambda a: subprocess.run(a, capture_output=True, text=True, timeout=900)  # noqa: E731
+    res = run(args)
     assert res.returncode == 0, res.stderr[-3000:]
     rows = _rows(out)
     assert [r["epoch"] for r in rows] == list(range(1, stop_epoch + 1))
     assert "stopped" in rows[-1] and f">= {threshold}" in rows[-1]["stopped"]
     assert not any("stopped" in r for r in rows[:-1])
-    strip = lambda r: {  # noqa: E731
-        k: v for k, v in r.items() if k not in ("wall_time_s", "env_steps_per_s", "stopped")
-    }
-    assert [strip(r) for r in rows] == [strip(r) for r in whole[:stop_epoch]]
+    assert [_strip(r, ("stopped",)) for r in rows] == [_strip(r) for r in whole[:stop_epoch]]
     assert str(stop_epoch) in os.listdir(os.path.join(out, "checkpoints"))
-    assert os.path.exists(os.path.join(out, "policy_seed2.npz"))
+    assert all(os.path.exists(os.path.join(out, f"policy_seed{k}.npz")) for k in SEEDS)
     # the same command again: already stopped, nothing more runs
-    again = cli(*args)
+    again = run(args)
     assert again.returncode == 0 and _rows(out) == rows
     # lifting the stop resumes it: the rest equals the uninterrupted run
-    cont = cli(*CI_ARGS, f"out_dir={out}")
+    cont = run_cli(out)
     assert cont.returncode == 0, cont.stderr[-3000:]
-    assert [strip(r) for r in _rows(out)] == [strip(r) for r in whole]
+    assert [_strip(r, ("stopped",)) for r in _rows(out)] == [_strip(r) for r in whole]
+    assert _same_policies(out, uninterrupted[0])
 
 
 def test_the_progress_bar_never_estimates_from_the_compile_time():

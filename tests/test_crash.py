@@ -3,7 +3,8 @@ moments, during a metrics append and during a checkpoint write, and resumed with
 same command each time. The final metrics (wall times aside) and exported policies are
 bit-identical to an uninterrupted run's, and its TensorBoard events hold every epoch once.
 Ctrl-C saves the state at the chunk boundary where it stops, inside the epoch, and the
-same command resumes from there; SIGTERM does the same (its end-to-end test is the
+same command resumes from there, tracing none of its programs (all read from the trace
+cache); SIGTERM does the same (its end-to-end test is the
 multi-process one, through the launcher). Multi-seed, PER + S-ICM, 2 workers."""
 
 from __future__ import annotations
@@ -72,8 +73,15 @@ def test_ctrl_c_saves_inside_the_epoch_says_how_to_resume_exits_130_and_resumes_
     uninterrupted, tmp_path
 ):
     out = str(tmp_path / "interrupted")
+    # a trace cache of this test's own: the first process traces its programs, the
+    # resumed one must read them all from there (sicm_jax.program_cache)
+    traces = {"SICM_TRACE_CACHE": str(tmp_path / "traces")}
     proc = subprocess.Popen(
-        cli_command(out), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        cli_command(out),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, **traces},
     )
     metrics = os.path.join(out, "metrics.jsonl")
     deadline = time.monotonic() + 600
@@ -90,9 +98,13 @@ def test_ctrl_c_saves_inside_the_epoch_says_how_to_resume_exits_130_and_resumes_
     with open(os.path.join(out, "partial_epoch", "position.json")) as f:
         assert json.load(f)["cycles"] == int(stop.group(1))
     assert count_lines(metrics) == 1
-    done = run_cli(out)  # the printed command, i.e. the same arguments
+    assert len(os.listdir(tmp_path / "traces")) >= 3  # cycles, test, epoch end, init
+    timings = str(tmp_path / "timings.json")
+    done = run_cli(out, {**traces, "SICM_TIMINGS": timings})  # the printed command
     assert done.returncode == 0, done.stderr[-3000:]
     assert f"in epoch 2 after cycle {stop.group(1)} of 4" in done.stderr  # resumed there
+    with open(timings) as f:
+        assert json.load(f)["programs_traced"] == 0
     assert not os.path.exists(os.path.join(out, "partial_epoch"))
     assert metric_rows(out) == metric_rows(uninterrupted[0])
     want, got = policy_arrays(uninterrupted[0]), policy_arrays(out)

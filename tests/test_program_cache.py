@@ -1,0 +1,145 @@
+"""The on-disk trace cache (sicm_jax.program_cache): a later Program with the same name,
+key and argument types runs the stored program without calling the function, and
+computes what `jax.jit` of it computes; anything else is traced anew; broken or
+unwritable entries cost a trace, never a wrong result or an error."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from sicm_jax.program_cache import Program, source_digest
+
+
+@struct.dataclass
+class _State:
+    w: jax.Array
+    step: jax.Array
+    extra: jax.Array | None = None
+
+
+def _fn(state: _State, x: jax.Array):
+    """A pytree in and out (a dataclass with a None field, a dict), a scan and a matmul."""
+
+    def body(w, _):
+        return jnp.tanh(w @ w.T) * 0.5 + w, None
+
+    w, _ = jax.lax.scan(body, state.w, None, length=3)
+    return state.replace(w=w, step=state.step + 1), {"total": jnp.sum(w) + x.sum(), "x": x * 2}
+
+
+def _inputs(n: int = 4):
+    w = jax.random.normal(jax.random.PRNGKey(0), (n, n))
+    return _State(w=w, step=jnp.zeros((), jnp.int32)), jnp.arange(3.0)
+
+
+def _same(a, b) -> bool:
+    la, ta = jax.tree.flatten(a)
+    lb, tb = jax.tree.flatten(b)
+    return ta == tb and all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb))
+
+
+def test_a_later_program_skips_the_trace_and_computes_what_jit_computes(tmp_path):
+    d = str(tmp_path / "traces")
+    want = jax.jit(_fn)(*_inputs())
+    first = Program(_fn, "f", {"config": 1}, directory=d)
+    assert _same(first(*_inputs()), want) and first.traced == 1
+    assert len(os.listdir(d)) == 1
+    first(*_inputs())  # the same types again: the program held in memory
+    assert first.traced == 1
+    later = Program(_fn, "f", {"config": 1}, directory=d)
+    assert _same(later(*_inputs()), want) and later.traced == 0
+    # another key, name or argument shape is another program
+    for other, args in (
+        (Program(_fn, "f", {"config": 2}, directory=d), _inputs()),
+        (Program(_fn, "g", {"config": 1}, directory=d), _inputs()),
+        (Program(_fn, "f", {"config": 1}, directory=d), _inputs(5)),
+    ):
+        assert _same(other(*args), jax.jit(_fn)(*args)) and other.traced == 1
+    assert len(os.listdir(d)) == 4
+
+
+def test_a_broken_entry_is_traced_again_and_rewritten(tmp_path):
+    d = str(tmp_path / "traces")
+    Program(_fn, "f", 0, directory=d)(*_inputs())
+    (entry,) = os.listdir(d)
+    with open(os.path.join(d, entry), "wb") as f:
+        f.write(b"\x80\x05 cut short")
+    again = Program(_fn, "f", 0, directory=d)
+    assert _same(again(*_inputs()), jax.jit(_fn)(*_inputs())) and again.traced == 1
+    later = Program(_fn, "f", 0, directory=d)
+    later(*_inputs())
+    assert later.traced == 0  # the rewritten entry is whole
+
+
+def test_an_unwritable_cache_still_runs(tmp_path):
+    blocked = tmp_path / "a_file"
+    blocked.write_text("not a directory")
+    p = Program(_fn, "f", 0, directory=str(blocked / "traces"))
+    assert _same(p(*_inputs()), jax.jit(_fn)(*_inputs())) and p.traced == 1
+    off = Program(_fn, "f", 0, directory=None)  # the compilation cache is off
+    assert _same(off(*_inputs()), jax.jit(_fn)(*_inputs())) and off.traced == 1
+
+
+def test_the_code_digest_sees_every_edit_and_ignores_bytecode(tmp_path):
+    pkg = tmp_path / "pkg"
+    (pkg / "sub").mkdir(parents=True)
+    (pkg / "a.py").write_text("x = 1\n")
+    (pkg / "sub" / "scene.xml").write_text("<mujoco/>")
+    before = source_digest((str(pkg),))
+    (pkg / "__pycache__").mkdir()
+    (pkg / "__pycache__" / "a.cpython-311.pyc").write_bytes(b"\0\1")
+    assert source_digest((str(pkg),)) == before
+    (pkg / "sub" / "scene.xml").write_text("<mujoco model='x'/>")
+    assert source_digest((str(pkg),)) != before
+    (pkg / "sub" / "scene.xml").write_text("<mujoco/>")
+    assert source_digest((str(pkg),)) == before
+    (pkg / "b.py").write_text("")
+    assert source_digest((str(pkg),)) != before
+
+
+_CHOLESKY = """
+import sys
+import envs  # noqa: F401  (XLA flags and the compilation cache, from the environment)
+import jax, jax.numpy as jnp
+from sicm_jax.program_cache import Program
+
+def f(a):
+    return jnp.linalg.cholesky(a @ a.T + 3.0 * jnp.eye(4)).sum()
+
+p = Program(f, "cholesky", 0)
+a = jnp.arange(16.0).reshape(4, 4) / 16.0
+print(float(p(a)), p.traced, float(jax.jit(f)(a)) if sys.argv[1] == "first" else "")
+"""
+
+
+def test_a_new_process_runs_a_stored_linear_algebra_program(tmp_path):
+    """MJX's solver calls LAPACK (Cholesky) through jaxlib, whose kernels are set up
+    only when a process lowers such an op. A process that runs the stored program
+    from both caches lowers nothing, and without program_cache's set-up it segfaults
+    (jax issue #29610). The second process must print the first one's value."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
+    env.update(SICM_COMPILATION_CACHE=str(tmp_path / "xla"))
+    env.pop("SICM_NO_COMPILATION_CACHE", None)
+    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"  # store even a tiny program
+    out = []
+    for which in ("first", "second"):
+        done = subprocess.run(
+            [sys.executable, "-c", _CHOLESKY, which],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            env=env,
+        )
+        assert done.returncode == 0, (which, done.returncode, done.stderr[-2000:])
+        out.append(done.stdout.split())
+    (value, traced, direct), (again, traced_again) = out
+    assert traced == "1" and traced_again == "0"
+    assert value == direct == again
+    assert os.listdir(tmp_path / "xla" / "sicm_traces")
