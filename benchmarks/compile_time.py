@@ -13,9 +13,10 @@ process:
     total        until the process exits
 
 Then, in one more fresh process with the warm caches, where the time to the first
-cycle goes for the quickstart config, per program: without the trace cache, tracing
-(Python, JAX's vmap), lowering to StableHLO and compiling (here: loading from the
-compilation cache); with it, reading the stored program and compiling it (a load).
+cycle goes for the quickstart config, per program as the runner makes it: without the
+trace cache, tracing (Python, JAX's vmap) and lowering to StableHLO, then compiling
+(here: loading from the compilation cache); with it, reading the stored program, then
+the same load.
 
     python benchmarks/compile_time.py                # the quickstart: env=reach schedule=small epochs=5
     python benchmarks/compile_time.py --args env=push schedule=small epochs=1
@@ -63,19 +64,22 @@ def one_run(args: list[str], env: dict[str, str], tmp: str, name: str) -> dict[s
     }
 
 
-def stages(args: list[str]) -> list[dict]:
-    """Per program of the runner (cycles, test): trace / lower / compile seconds of a
-    plain `jax.jit`, then load / compile seconds of the same program from the trace
-    cache (`Trainer.program`, what the runner calls)."""
+def stages(args: list[str], tmp: str) -> list[dict]:
+    """Per program of the runner (cycles, test), as the runner makes it
+    (`Trainer.program`): without the trace cache (traced, lowered and exported in
+    memory, then compiled: a load from the compilation cache) and with it (read from
+    the trace cache, then compiled: the same load)."""
     import envs  # noqa: F401  (XLA flags, the cache: before JAX loads)
 
     # isort: split
     import jax
 
     from sicm_jax.run import parse
+    from sicm_jax.runner import pin_start
     from sicm_jax.train import make_train
 
     config, options = parse(args)
+    config = pin_start(config.resolve(), tmp, resuming=False)  # the config the run trains
     trainer = make_train(config).trainer
     state = trainer.init_seeds()
     chunk = max(1, min(options["chunk_cycles"], config.test_every))
@@ -85,29 +89,23 @@ def stages(args: list[str]) -> list[dict]:
     )
     rows = []
     for label, name, fn in programs:
-        t0 = time.perf_counter()
-        traced = jax.jit(fn).trace(state)
-        t1 = time.perf_counter()
-        lowered = traced.lower()
-        t2 = time.perf_counter()
-        lowered.compile()
-        t3 = time.perf_counter()
-        program = trainer.program(name, fn)
-        loaded = program.lower(state)
-        t4 = time.perf_counter()
-        loaded.compile()
-        t5 = time.perf_counter()
-        rows.append(
-            {
-                "program": label,
-                "trace_s": t1 - t0,
-                "lower_s": t2 - t1,
-                "compile_s": t3 - t2,
-                "stored_load_s": t4 - t3,
-                "stored_compile_s": t5 - t4,
-                "stored_traced": program.traced,  # 0: it came from the trace cache
-            }
-        )
+        row = {"program": label}
+        for case, store in (("no_trace_cache", False), ("trace_cache", True)):
+            trainer.store_programs = store
+            program = trainer.program(name, fn)
+            t0 = time.perf_counter()
+            lowered = program.lower(state)
+            t1 = time.perf_counter()
+            lowered.compile()
+            t2 = time.perf_counter()
+            row.update(
+                {
+                    f"{case}_get_s": t1 - t0,  # trace + lower + export, or read
+                    f"{case}_compile_s": t2 - t1,
+                    f"{case}_traced": program.traced,  # 0: read from the trace cache
+                }
+            )
+        rows.append(row)
     return rows
 
 
@@ -120,7 +118,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--stages-only", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.stages_only:  # the child of the last measurement
-        print(json.dumps(stages(args.args)))
+        with tempfile.TemporaryDirectory() as tmp:
+            print(json.dumps(stages(args.args, tmp)))
         return 0
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -165,15 +164,17 @@ def main(argv: list[str] | None = None) -> int:
         )
     lines += [
         "",
-        "warm caches, one fresh process: seconds per program, without and with the trace cache",
+        "warm caches, one fresh process: seconds per program, as the runner makes it",
         "",
-        "| program | trace | lower | compile (cache load) | stored: read | stored: compile (cache load) |",
-        "|---|---:|---:|---:|---:|---:|",
+        "| program | no trace cache: trace + lower | compile (cache load) "
+        "| trace cache: read | compile (cache load) |",
+        "|---|---:|---:|---:|---:|",
     ]
     for r in split:
         lines.append(
-            f"| {r['program']} | {r['trace_s']:.1f} | {r['lower_s']:.1f} | {r['compile_s']:.1f} "
-            f"| {r['stored_load_s']:.1f} | {r['stored_compile_s']:.1f} |"
+            f"| {r['program']} | {r['no_trace_cache_get_s']:.1f} | "
+            f"{r['no_trace_cache_compile_s']:.1f} | {r['trace_cache_get_s']:.1f} | "
+            f"{r['trace_cache_compile_s']:.1f} |"
         )
     print()
     report.save(
