@@ -14,7 +14,8 @@ resumed in a new process computes with exactly the module of the run it continue
 Entries live in `<JAX compilation cache dir>/sicm_traces/` (or SICM_TRACE_CACHE), so
 `SICM_NO_COMPILATION_CACHE=1` turns this cache off too; `SICM_NO_TRACE_CACHE=1` turns off
 only this one (programs are then exported in memory only). An entry is a
-pickle of the serialised module and its output tree; a write that fails (a full disk)
+pickle of the serialised module and its output tree (so the directory must be as
+trusted as the code, like JAX's own cache); a write that fails (a full disk)
 only costs the next process the trace, and an unreadable entry is traced again and
 rewritten.
 """
@@ -39,7 +40,6 @@ SUBDIR = "sicm_traces"
 # Libraries whose code ends up in the traced programs (or decides how they are traced).
 LIBRARIES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "flax", "optax", "numpy")
 _PACKAGES = ("sicm_jax", "envs")
-
 
 _traced_here = 0  # programs this process traced (not read from the cache)
 
