@@ -13,7 +13,7 @@ import sys
 
 import numpy as np
 import pytest
-from crash_runs import ARGS, cli_command, metric_rows, policy_arrays, run_cli
+from crash_runs import ARGS, TIMING, cli_command, metric_rows, policy_arrays, run_cli
 
 from sicm_jax.run import UsageError, parse
 
@@ -126,7 +126,7 @@ def _rows(out):
 
 
 def _strip(row: dict, also: tuple[str, ...] = ()) -> dict:
-    return {k: v for k, v in row.items() if k not in ("wall_time_s", "env_steps_per_s", *also)}
+    return {k: v for k, v in row.items() if k not in (*TIMING, *also)}
 
 
 def _same_policies(a: str, b: str) -> bool:
