@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import hashlib
 import json
 from importlib import resources
@@ -23,9 +24,18 @@ import numpy as np
 from flax import struct
 
 from envs._mjx import mjx
+from envs.batched import all_batched
 from envs.rotations import euler_to_quat, mat_to_euler, quat_to_mat
 
 Vec3 = tuple[float, float, float]
+
+
+@functools.partial(jax.jit, static_argnums=2)
+def _substeps(model: mjx.Model, data: mjx.Data, n: int) -> mjx.Data:
+    """n MuJoCo steps. Its own jit so that JAX traces MJX's step once per process and
+    shapes, and reuses that jaxpr (and its vmapped forms) in every program and in each
+    pass of a scan's batching rule, instead of tracing the step again each time."""
+    return jax.lax.fori_loop(0, n, lambda _, d: mjx.step(model, d), all_batched(data))
 
 
 @struct.dataclass
@@ -375,7 +385,7 @@ class FetchEnv:
         if not cfg.block_gripper:
             data = data.replace(ctrl=data.qpos[jnp.array(self._actuator_q)] + a[3])
         model = self._with_table_support(self.mjx_model, data) if cfg.has_object else self.mjx_model
-        data = jax.lax.fori_loop(0, cfg.n_substeps, lambda _, d: mjx.step(model, d), data)
+        data = _substeps(model, data, cfg.n_substeps)
         if cfg.block_gripper:
             data = data.replace(qpos=data.qpos.at[jnp.array(self._finger_q)].set(0.0))
         return data

@@ -7,6 +7,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
+from envs.batched import all_batched
 from sicm_jax.buffer import Episodes
 
 # (obs dict with a leading env axis, key) -> actions [n_envs, action_size]
@@ -21,7 +22,7 @@ def run_episodes(
     Returns the episodes and per-env info: `success` (is_success at the last step, the
     paper's test metric) and `nan_resets` (non-finite simulations the env had to reset)."""
     k_reset, k_act = jax.random.split(key)
-    state = jax.vmap(env.reset)(jax.random.split(k_reset, n_envs))
+    state = all_batched(jax.vmap(env.reset)(jax.random.split(k_reset, n_envs)))
 
     def step(s, k):
         a = act(s.obs, k)
