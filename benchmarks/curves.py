@@ -40,6 +40,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--root", default="results")
     p.add_argument("--collect-only", action="store_true")
     p.add_argument("--quiet", action="store_true")
+    p.add_argument(
+        "--thresholds",
+        type=float,
+        nargs="*",
+        default=[0.5, 0.9],
+        help="print each run's first test round at these success levels (default 0.5 0.9)",
+    )
     args = p.parse_args(argv)
     experiment = ex.load_experiment(args.experiment)
     budget = ex.Budget(epochs=args.epochs, seeds=args.seeds)
@@ -68,9 +75,21 @@ def main(argv: list[str] | None = None) -> int:
         final = rows[-1]["test_success"]
         print(
             f"{ex.run_name(r)}: {rows[-1]['episodes']:,} episodes, final test success "
-            f"{np.mean(final):.3f} +- {np.std(final):.3f} over {len(final)} seeds"
+            f"{np.mean(final):.3f} +- {np.std(final):.3f} over {len(final)} seeds "
+            f"({' / '.join(f'{100 * s:.0f}' for s in final)}%)"
         )
+        for threshold in args.thresholds:
+            print(f"  {crossings_line(rows, threshold)}")
     return 2 if refused else 0
+
+
+def crossings_line(rows: list[dict], threshold: float) -> str:
+    """The first test round (training episodes before it) at which each seed, and the
+    mean over seeds, reached `threshold`; "never" within the logged rounds."""
+    name = lambda e: "never" if e is None else f"{int(e):,}"  # noqa: E731
+    seeds = " / ".join(name(e) for e in ex.seed_crossings(rows, threshold))
+    mean = name(ex.episodes_to_threshold(rows, threshold))
+    return f">= {100 * threshold:g}%: per seed {seeds}; mean over seeds {mean}"
 
 
 if __name__ == "__main__":

@@ -195,3 +195,17 @@ def test_table1_per_seed_summary_is_the_median_with_misses_counted_last():
         assert (got["min"], got["max"]) == (
             (min(reached), max(reached)) if reached else (None, None)
         )
+
+
+def test_curves_prints_each_seeds_and_the_means_first_crossing():
+    import importlib.util
+    import os
+
+    path = os.path.join(os.path.dirname(os.path.dirname(__file__)), "benchmarks", "curves.py")
+    spec = importlib.util.spec_from_file_location("curves_bench", path)
+    curves = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(curves)
+    rows, _ = _rows_with_rounds()  # rounds every 200 episodes; means 0.1 0.5 0.9 1.0 ...
+    assert curves.crossings_line(rows, 0.5) == (">= 50%: per seed 600 / 400; mean over seeds 400")
+    assert curves.crossings_line(rows, 1.0) == ">= 100%: per seed 600 / 800; mean over seeds 800"
+    assert "never" in curves.crossings_line(rows, 1.01)
