@@ -74,6 +74,8 @@ def write(path: str, policy_params: dict, config, env) -> str:
         "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
     npz, js = path + ".npz", path + ".json"
+    if _same_policy(npz, js, arrays, meta):  # a finished run collected again: unchanged
+        return path
     os.makedirs(os.path.dirname(os.path.abspath(npz)), exist_ok=True)
     # Write both under temporary names, then rename: never a half-written pair.
     with open(npz + ".tmp", "wb") as f:
@@ -83,6 +85,22 @@ def write(path: str, policy_params: dict, config, env) -> str:
     os.replace(npz + ".tmp", npz)
     os.replace(js + ".tmp", js)
     return path
+
+
+def _same_policy(npz: str, js: str, arrays: dict[str, np.ndarray], meta: dict) -> bool:
+    """Whether `npz`/`js` already hold these arrays and metadata, all but the time they
+    were created: then they are left as they are, creation time included."""
+    try:
+        with open(js) as f:
+            old = json.load(f)
+        with np.load(npz) as z:
+            same = sorted(z.files) == sorted(arrays) and all(
+                np.array_equal(z[k], a) and z[k].dtype == a.dtype for k, a in arrays.items()
+            )
+    except (OSError, ValueError):
+        return False
+    drop = lambda m: {k: v for k, v in m.items() if k != "created"}  # noqa: E731
+    return same and drop(old) == json.loads(json.dumps(drop(meta)))
 
 
 def _split_checkpoint_path(path: str, epoch: int | None) -> tuple[str, int | None]:

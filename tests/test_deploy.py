@@ -159,3 +159,44 @@ def test_plot_draws_learning_curves(reach_run, tmp_path):
     with open(png, "rb") as f:
         assert f.read(8) == b"\x89PNG\r\n\x1a\n"
     assert os.path.getsize(png) > 10_000
+
+
+def test_exporting_the_same_policy_again_leaves_the_files_alone(tmp_path):
+    """A finished run collected again by a campaign script exports the same policy: the
+    files (and their creation time) stay as they are; other weights replace them."""
+    from types import SimpleNamespace
+
+    from sicm_jax import export, preset
+    from sicm_jax.normalizer import NormState
+
+    config = preset("ddpg_her", env="reach", schedule="ci")
+    env = SimpleNamespace(observation_dim=10, goal_size=3, action_size=4)
+    rng = np.random.default_rng(0)
+    sizes = [13, 8, 8, 4]
+    layers = {
+        f"Dense_{i}": {
+            "kernel": rng.normal(size=(a, b)).astype(np.float32),
+            "bias": np.zeros(b, np.float32),
+        }
+        for i, (a, b) in enumerate(zip(sizes, sizes[1:]))
+    }
+    stats = lambda n: NormState(  # noqa: E731
+        count=np.ones(()), mean=np.zeros(n), m2=np.ones(n), std=np.ones(n)
+    )
+    params = {"actor": {"params": {"MLP_0": layers}}, "obs_norm": stats(10), "goal_norm": stats(3)}
+    path = str(tmp_path / "policy")
+    export.write(path, params, config, env)
+    with open(path + ".json") as f:
+        first = json.load(f)
+    os.utime(path + ".npz", (0, 0))  # mtimes that a rewrite would change
+    os.utime(path + ".json", (0, 0))
+    export.write(path, params, config, env)
+    assert os.stat(path + ".npz").st_mtime == 0 and os.stat(path + ".json").st_mtime == 0
+    layers["Dense_2"]["bias"] = np.ones(4, np.float32)
+    export.write(path, params, config, env)
+    assert os.stat(path + ".npz").st_mtime > 0
+    np.testing.assert_array_equal(Policy.load(path).biases[2], np.ones(4))
+    with open(path + ".json") as f:
+        assert {k: v for k, v in json.load(f).items() if k != "created"} == {
+            k: v for k, v in first.items() if k != "created"
+        }
