@@ -39,6 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, default=None, help="cap seeds per run (partial)")
     p.add_argument("--root", default="results")
     p.add_argument("--collect-only", action="store_true")
+    p.add_argument("--out", default=None, help="the PNG (default ROOT/EXPERIMENT.png)")
     p.add_argument("--quiet", action="store_true")
     p.add_argument(
         "--thresholds",
@@ -68,7 +69,8 @@ def main(argv: list[str] | None = None) -> int:
     partial = any(ex.is_partial(r) for r in runs)
     env = runs[0]["env"]
     title = f"{experiment['name']}: MJX Fetch {env}" + (" (PARTIAL budget)" if partial else "")
-    out = plot(dirs, os.path.join(args.root, f"{experiment['name']}.png"), title, labels)
+    png = args.out or os.path.join(args.root, f"{experiment['name']}.png")
+    out = plot(dirs, png, title, labels)
     print(f"wrote {out}")
     for r, d in zip(done, dirs):
         rows = ex.read_log(d)["rows"]
