@@ -29,7 +29,7 @@ from envs.registry import (
 )
 
 _LAZY = {
-    "FetchConfig": "envs.base",
+    "FetchConfig": "envs.task_config",
     "FetchEnv": "envs.base",
     "State": "envs.base",
     "AutoReset": "envs.wrappers",

@@ -1,7 +1,7 @@
 """FetchPickAndPlace: grasp a block and bring it to a goal on the table or, half of the
 time, up to 0.45 m above it (FetchPickAndPlace-v4)."""
 
-from envs.base import FetchConfig
+from envs.task_config import FetchConfig
 
 DEFAULT_CONFIG = FetchConfig(
     scene="pick_and_place",

@@ -4,7 +4,7 @@ The gripper starts with its fingers resting on the table (gripper_extra_height 0
 still moving at 7.5 cm/s in -x: FetchX-v4's 10 settling steps leave the arm in motion.
 """
 
-from envs.base import FetchConfig
+from envs.task_config import FetchConfig
 
 DEFAULT_CONFIG = FetchConfig(
     scene="push",

@@ -1,6 +1,6 @@
 """FetchReach: move the grip site to a goal anywhere in a 0.3 m cube (FetchReach-v4)."""
 
-from envs.base import FetchConfig
+from envs.task_config import FetchConfig
 
 DEFAULT_CONFIG = FetchConfig(
     scene="reach",

@@ -342,3 +342,23 @@ def test_a_damaged_metrics_line_before_the_last_is_an_error(tmp_path):
     path.write_text("\n".join(lines) + "\n")
     with pytest.raises(ValueError, match="line 2 is not a metrics record"):
         _read_history(str(path), upto_epoch=3)
+
+
+def test_bad_run_options_are_refused_before_jax_or_mujoco_load():
+    """An option the config rejects (here after reading the task's episode length) fails
+    at once: the command line checks it before importing JAX or MuJoCo."""
+    code = (
+        "import runpy, sys\n"
+        "class Block:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name.split('.')[0] in ('jax', 'jaxlib', 'mujoco', 'flax', 'orbax'):\n"
+        "            raise ImportError('blocked: ' + name)\n"
+        "sys.meta_path.insert(0, Block())\n"
+        "sys.argv = ['sicm_jax.run', 'env=push', 'seeds=0']\n"
+        "runpy.run_module('sicm_jax.run', run_name='__main__')\n"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert r.stderr.strip() == "error: seeds must be a positive integer, got 0"
