@@ -93,11 +93,13 @@ def _same_policy(npz: str, js: str, arrays: dict[str, np.ndarray], meta: dict) -
     try:
         with open(js) as f:
             old = json.load(f)
-        with np.load(npz) as z:
+        with np.load(npz, allow_pickle=False) as z:
             same = sorted(z.files) == sorted(arrays) and all(
                 np.array_equal(z[k], a) and z[k].dtype == a.dtype for k, a in arrays.items()
             )
-    except (OSError, ValueError):
+    except Exception:  # absent, damaged or foreign files (zip, JSON, pickle errors): rewrite
+        return False
+    if not isinstance(old, dict):
         return False
     drop = lambda m: {k: v for k, v in m.items() if k != "created"}  # noqa: E731
     return same and drop(old) == json.loads(json.dumps(drop(meta)))

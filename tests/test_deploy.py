@@ -200,3 +200,12 @@ def test_exporting_the_same_policy_again_leaves_the_files_alone(tmp_path):
         assert {k: v for k, v in json.load(f).items() if k != "created"} == {
             k: v for k, v in first.items() if k != "created"
         }
+    for damaged in (b"", b"PK\x03\x04 not a zip"):  # a damaged pair is rewritten, not an error
+        with open(path + ".npz", "wb") as f:
+            f.write(damaged)
+        export.write(path, params, config, env)
+        np.testing.assert_array_equal(Policy.load(path).biases[2], np.ones(4))
+    with open(path + ".json", "w") as f:
+        f.write("[1, 2]")
+    export.write(path, params, config, env)
+    assert Policy.load(path).meta["env"] == "reach"
