@@ -13,6 +13,7 @@ import sys
 
 import numpy as np
 import pytest
+from blocked_imports import PRELUDE
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -347,13 +348,8 @@ def test_a_damaged_metrics_line_before_the_last_is_an_error(tmp_path):
 def test_bad_run_options_are_refused_before_jax_or_mujoco_load():
     """An option the config rejects (here after reading the task's episode length) fails
     at once: the command line checks it before importing JAX or MuJoCo."""
-    code = (
-        "import runpy, sys\n"
-        "class Block:\n"
-        "    def find_spec(self, name, path=None, target=None):\n"
-        "        if name.split('.')[0] in ('jax', 'jaxlib', 'mujoco', 'flax', 'orbax'):\n"
-        "            raise ImportError('blocked: ' + name)\n"
-        "sys.meta_path.insert(0, Block())\n"
+    code = PRELUDE + (
+        "import runpy\n"
         "sys.argv = ['sicm_jax.run', 'env=push', 'seeds=0']\n"
         "runpy.run_module('sicm_jax.run', run_name='__main__')\n"
     )

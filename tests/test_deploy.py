@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from blocked_imports import PRELUDE
 
 from sicm_jax.deploy import FORMAT_VERSION, Policy, PolicyFormatError
 
@@ -45,13 +46,7 @@ def test_policy_matches_the_jax_actor(reach_run):
 
 def test_deploy_imports_with_numpy_alone(reach_run):
     _, out, _ = reach_run
-    code = (
-        "import sys\n"
-        "class Block:\n"
-        "    def find_spec(self, name, path=None, target=None):\n"
-        "        if name.split('.')[0] in ('jax', 'jaxlib', 'flax', 'mujoco', 'optax', 'orbax'):\n"
-        "            raise ImportError('blocked: ' + name)\n"
-        "sys.meta_path.insert(0, Block())\n"
+    code = PRELUDE + (
         "import numpy as np\n"
         "from sicm_jax.deploy import Policy\n"
         f"p = Policy.load({os.path.join(out, 'policy_seed0')!r}, expect_env='FetchReach-v4')\n"

@@ -1,0 +1,13 @@
+"""A prelude for `python -c` subprocesses that makes importing the heavy libraries an
+ImportError: what shows that a path (deployment, option checking) never loads them."""
+
+HEAVY = ("jax", "jaxlib", "flax", "mujoco", "optax", "orbax")
+
+PRELUDE = (
+    "import sys\n"
+    "class Block:\n"
+    "    def find_spec(self, name, path=None, target=None):\n"
+    f"        if name.split('.')[0] in {HEAVY!r}:\n"
+    "            raise ImportError('blocked: ' + name)\n"
+    "sys.meta_path.insert(0, Block())\n"
+)
