@@ -24,6 +24,10 @@ the same load.
 
 from __future__ import annotations
 
+import _checkout  # noqa: F401  (this checkout's code, not an installed copy)
+
+# isort: split
+
 import argparse
 import json
 import os

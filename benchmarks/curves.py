@@ -10,6 +10,10 @@ then draws one PNG per experiment with sicm_jax.plot.
 
 from __future__ import annotations
 
+import _checkout  # noqa: F401  (this checkout's code, not an installed copy)
+
+# isort: split
+
 import envs  # noqa: F401  (XLA flags and log level: before JAX loads)
 
 # isort: split

@@ -13,6 +13,10 @@ with a mean within 0.005 mm of the lowest.
 
 from __future__ import annotations
 
+import _checkout  # noqa: F401  (this checkout's code, not an installed copy)
+
+# isort: split
+
 import envs  # noqa: F401  (XLA flags and log level: before JAX loads)
 
 # isort: split

@@ -8,6 +8,10 @@ changing sim_dt or the solver settings.
 
 from __future__ import annotations
 
+import _checkout  # noqa: F401  (this checkout's code, not an installed copy)
+
+# isort: split
+
 import envs  # noqa: F401  (XLA flags and log level: before JAX loads)
 
 # isort: split

@@ -29,6 +29,10 @@ with bf16 inputs and f32 accumulation (`preferred_element_type`).
 
 from __future__ import annotations
 
+import _checkout  # noqa: F401  (this checkout's code, not an installed copy)
+
+# isort: split
+
 import envs  # noqa: F401  (XLA flags and log level: before JAX loads)
 
 # isort: split

@@ -16,6 +16,10 @@ tests/conftest.py schedules them); `--workers N` passes `-n N` instead.
 
 from __future__ import annotations
 
+import _checkout  # noqa: F401  (this checkout's code, not an installed copy)
+
+# isort: split
+
 import argparse
 import os
 import re

@@ -19,6 +19,10 @@ fresh processes so that each gets its own device count.
 
 from __future__ import annotations
 
+import _checkout  # noqa: F401  (this checkout's code, not an installed copy)
+
+# isort: split
+
 import envs  # noqa: F401  (XLA flags and log level: before JAX loads)
 
 # isort: split

@@ -219,7 +219,7 @@ def _build_cases(tmp: str) -> list[tuple[str, list[str], str]]:
                 "error: ",  # the flag, or a missing positional argument, named
             )
             for name in sorted(os.listdir(os.path.join(ROOT, "benchmarks")))
-            if name.endswith(".py") and name != "report.py"
+            if name.endswith(".py") and name != "report.py" and not name.startswith("_")
         ],
     ]
 

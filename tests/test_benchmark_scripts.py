@@ -1,0 +1,87 @@
+"""The scripts under benchmarks/ run this checkout's code, wherever they are started
+from and however the package was installed (a plain `pip install .` puts an older
+copy of sicm_jax, without experiments/, in site-packages)."""
+
+from __future__ import annotations
+
+import ast
+import os
+import subprocess
+import sys
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+BENCHMARKS = os.path.join(ROOT, "benchmarks")
+SCRIPTS = sorted(f for f in os.listdir(BENCHMARKS) if f.endswith(".py") and not f.startswith("_"))
+
+
+def _first_imports(path: str) -> list[str]:
+    """Top-level module names imported by the script, in order (any depth: some
+    scripts import inside main())."""
+    with open(path) as f:
+        tree = ast.parse(f.read())
+    names = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names += [(node.lineno, a.name.split(".")[0]) for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.append((node.lineno, node.module.split(".")[0]))
+    return [n for _, n in sorted(names)]
+
+
+OURS = ("sicm_jax", "envs")
+USERS = [s for s in SCRIPTS if set(_first_imports(os.path.join(BENCHMARKS, s))) & set(OURS)]
+
+
+def test_most_scripts_use_the_package():
+    assert len(USERS) >= 10 and "table1.py" in USERS, USERS
+
+
+@pytest.mark.parametrize("script", USERS)
+def test_script_puts_checkout_first(script):
+    names = _first_imports(os.path.join(BENCHMARKS, script))
+    first = min(names.index(n) for n in OURS if n in names)
+    assert "_checkout" in names and names.index("_checkout") < first, (
+        f"{script} imports {names[first]} before _checkout"
+    )
+
+
+def test_table1_from_another_folder_finds_the_checkouts_experiments(tmp_path):
+    """Started from an unrelated folder with no PYTHONPATH, table1.py loads
+    experiments/table1.json from this checkout and writes its (empty) table."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    proc = subprocess.run(
+        [
+            sys.executable,
+            os.path.join(BENCHMARKS, "table1.py"),
+            "--root",
+            str(tmp_path / "grid"),
+            "--envs",
+            "reach",
+            "--collect-only",
+        ],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "| reach | ddpg_her_sicm | - | not run |" in proc.stdout
+    probe = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "import sys; sys.path.insert(0, sys.argv[1]); import _checkout, sicm_jax;"
+            " print(sicm_jax.__file__)",
+            BENCHMARKS,
+        ],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert probe.returncode == 0, probe.stderr[-2000:]
+    assert probe.stdout.strip() == os.path.join(ROOT, "sicm_jax", "__init__.py")
