@@ -246,13 +246,17 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.time()
     refused = 0
     if not args.collect_only:
-        for r in experiment["runs"]:
-            if r["env"] in args.envs and r["method"] in args.methods:
-                r = budget.apply(r)
-                stop = {} if args.no_stop else stop_options(experiment, r, args.patience)
-                refused += not run_or_report(
-                    ex.run_config({**r, **stop}), ex.run_dir(args.root, r), args.quiet
-                )
+        try:
+            for r in experiment["runs"]:
+                if r["env"] in args.envs and r["method"] in args.methods:
+                    r = budget.apply(r)
+                    stop = {} if args.no_stop else stop_options(experiment, r, args.patience)
+                    refused += not run_or_report(
+                        ex.run_config({**r, **stop}), ex.run_dir(args.root, r), args.quiet
+                    )
+        except cli.RunInterrupted as e:  # saved at a chunk boundary: the same command resumes
+            command = ["python", "benchmarks/table1.py", *(sys.argv[1:] if argv is None else argv)]
+            return cli.report_interrupt(e, command)
     text, data = build_table(args.root, experiment, budget, args.envs)
     header = (
         f"# Table I reproduction\n\nCommand: `python benchmarks/table1.py {' '.join(argv if argv is not None else sys.argv[1:])}`  \n"

@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import argparse
 import os
+import shlex
 import signal
 import sys
+from collections.abc import Sequence
 from typing import NoReturn
 
 
@@ -42,6 +44,13 @@ class RunInterrupted(Exception):
             f"({os.path.join(out_dir, 'partial_epoch')}): the same command resumes from "
             "that cycle, identically"
         )
+
+
+def report_interrupt(error: RunInterrupted, command: Sequence[str]) -> int:
+    """Print where an interrupted run saved itself and the command that resumes it;
+    return its exit code (130 for SIGINT, 143 for SIGTERM)."""
+    print(f"{error}\nresume: {shlex.join(command)}", file=sys.stderr)
+    return error.exit_code
 
 
 class CheckpointWriteError(ValueError):

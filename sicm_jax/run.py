@@ -14,14 +14,13 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import os
-import shlex
 import sys
 import typing
 from typing import Any
 
 from envs import platform as _platform  # noqa: F401  (XLA flags before JAX starts)
 from envs.registry import GYM_IDS, NAMES
-from sicm_jax.cli import CheckpointWriteError, RunInterrupted, first_line
+from sicm_jax.cli import CheckpointWriteError, RunInterrupted, first_line, report_interrupt
 from sicm_jax.config import LEARNER_NAMES, SCHEDULES, TrainConfig
 from sicm_jax.distributed import DistributedError, ProcessGroup
 
@@ -221,11 +220,6 @@ def _train(config: TrainConfig, options: dict[str, Any]) -> None:
     )
 
 
-def _resume_hint(argv: list[str], e: RunInterrupted) -> str:
-    command = " ".join(shlex.quote(a) for a in ["python", "-m", "sicm_jax.run", *argv])
-    return f"{e}\nresume: {command}"
-
-
 def _expected_failure(e: BaseException) -> str | None:
     """The one-line message of a failure the user can fix, or None."""
     if isinstance(e, (CheckpointWriteError, ValueError)):  # e.g. an out_dir of another run
@@ -242,8 +236,7 @@ def _run(argv: list[str], config: TrainConfig, options: dict[str, Any]) -> int:
     try:
         _train(config, options)
     except RunInterrupted as e:
-        print(_resume_hint(argv, e), file=sys.stderr)
-        return e.exit_code
+        return report_interrupt(e, ["python", "-m", "sicm_jax.run", *argv])
     except (CheckpointWriteError, ValueError, OSError) as e:
         print(_expected_failure(e), file=sys.stderr)
         if isinstance(e, CheckpointWriteError):
@@ -268,8 +261,7 @@ def _run_in_group(argv: list[str], config: TrainConfig, options: dict[str, Any])
         who = distributed.process_index()
         _train(config, options)
     except RunInterrupted as e:  # every process stopped at the same chunk
-        print(_resume_hint(argv, e), file=sys.stderr)
-        return e.exit_code
+        return report_interrupt(e, ["python", "-m", "sicm_jax.run", *argv])
     except Exception as e:  # noqa: BLE001 - any failure ends this process of the group
         first = first_line(e)
         if isinstance(e, DistributedError) or distributed.lost_contact(e):

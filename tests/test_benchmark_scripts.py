@@ -85,3 +85,47 @@ def test_table1_from_another_folder_finds_the_checkouts_experiments(tmp_path):
     )
     assert probe.returncode == 0, probe.stderr[-2000:]
     assert probe.stdout.strip() == os.path.join(ROOT, "sicm_jax", "__init__.py")
+
+
+def _script_module(name: str, monkeypatch):
+    """A script imported as a module, with benchmarks/ on sys.path as when it runs."""
+    import importlib.util
+
+    monkeypatch.syspath_prepend(BENCHMARKS)
+    spec = importlib.util.spec_from_file_location(f"bench_{name}", os.path.join(BENCHMARKS, name))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize(
+    "script, argv",
+    [
+        ("table1.py", ["--envs", "reach", "--methods", "ddpg_her", "--quiet"]),
+        ("curves.py", ["fig3_reach", "--methods", "ddpg_her", "--quiet"]),
+    ],
+)
+def test_an_interrupted_campaign_exits_130_with_the_command_that_resumes_it(
+    script, argv, tmp_path, capsys, monkeypatch
+):
+    """Ctrl-C inside one of the grid's runs (the runner saves it at a chunk boundary and
+    raises RunInterrupted) ends the script like `sicm_jax.run`: no traceback, exit 130,
+    and the script's own command to resume."""
+    import signal
+
+    from sicm_jax.cli import RunInterrupted
+
+    module = _script_module(script, monkeypatch)
+    started = []
+
+    def interrupted(config, out_dir, quiet):
+        started.append(out_dir)
+        raise RunInterrupted(out_dir, 2, 7, 50, signal.SIGINT)
+
+    monkeypatch.setattr(module, "run_or_report", interrupted)
+    argv = [*argv, "--root", str(tmp_path)]
+    assert module.main(argv) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(started) == 1  # the next runs of the grid do not start
+    assert err[0].startswith("interrupted in epoch 2 after cycle 7 of 50; saved there")
+    assert err[1] == "resume: python benchmarks/" + script + " " + " ".join(argv)
