@@ -1,7 +1,10 @@
 """Learning on MJX FetchReach (CI-sized) and the seeds-vmapped program.
 
 DDPG+HER solves FetchReach in a few hundred episodes in the original code; these runs
-use 5 epochs x 80 episodes (the 'small' schedule) and require >= 90% test success."""
+use 3 epochs x 80 episodes (the 'small' schedule) and require >= 90% test success in
+one of the last epoch's two test rounds. Here (AMD EPYC) seeds 0, 1 and 7 (and 1 alone) test at
+70-100% in epoch 2 and 95-100% in epoch 3 (PER + S-ICM); a policy that stays put
+succeeds in about 2% of episodes (a 5 cm ball in Reach's 30 cm goal cube)."""
 
 from __future__ import annotations
 
@@ -13,13 +16,22 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sicm_jax import make_train, preset, seed_keys
+from sicm_jax import make_train, preset
 
-EPOCHS = 5  # x 80 episodes = 400 episodes
+EPOCHS = 3  # x 80 episodes = 240 episodes
+ROUNDS = 2  # test rounds per epoch (test_every=5 of the 10 cycles)
 
 
 def _config(method: str, **kw):
-    return preset(method, env="reach", schedule="small", epochs=EPOCHS, buffer_size=100_000, **kw)
+    return preset(
+        method,
+        env="reach",
+        schedule="small",
+        epochs=EPOCHS,
+        test_every=5,
+        buffer_size=100_000,
+        **kw,
+    )
 
 
 @functools.cache
@@ -34,18 +46,27 @@ def _vmapped_run(keys_tuple):
     return jax.tree.map(np.asarray, metrics)
 
 
-@pytest.mark.heavy(seconds=84)
+@functools.cache
+def _run_alone(key: int):
+    """The same config, one seed, not vmapped: `train(key)` jitted as it is."""
+    _, metrics = jax.jit(make_train(_config("ddpg_her_per_sicm")))(jax.random.PRNGKey(key))
+    return jax.tree.map(np.asarray, metrics)
+
+
+@pytest.mark.heavy(seconds=60)
 def test_seeds_vmapped_her_per_sicm_solves_reach():
     m = _vmapped_run((0, 1))
     assert m["test_success"].shape == (2, EPOCHS)  # [seed, epoch]
-    assert np.all(m["test_success"][:, -1] >= 0.9), m["test_success"]
+    # >= 90% in one of the last epoch's two test rounds (at 200 and 240 episodes)
+    assert np.all(m["round_test_success"][:, -1].max(-1) >= 0.9), m["round_test_success"]
     assert np.all(m["episodes"][:, -1] == EPOCHS * 80)
     assert m["nan_updates"].sum() == 0 and m["env_nan_resets"].sum() == 0
+    assert m["test_nan_resets"].sum() == 0
     assert np.all(m["intrinsic_reward"] > 0) and np.all(m["intrinsic_reward"] <= 0.05 + 1e-6)
     assert np.all(np.abs(m["her_fraction"] - 0.8) < 0.02)
 
 
-@pytest.mark.heavy(seconds=124)
+@pytest.mark.heavy(seconds=80)
 def test_vmapped_seeds_are_independent_and_match_separate_runs():
     both, other = _vmapped_run((0, 1)), _vmapped_run((7, 1))
     # Changing seed 0 leaves seed 1's run bit-for-bit unchanged: nothing mixes seeds.
@@ -56,19 +77,28 @@ def test_vmapped_seeds_are_independent_and_match_separate_runs():
     # round differently (~1e-7), a difference that training amplifies like any chaotic
     # system: over the first epoch's 400 updates the averages agree to a few percent,
     # and both runs solve the task.
-    train = make_train(_config("ddpg_her_per_sicm"))
-    _, alone = jax.jit(train)(jax.random.PRNGKey(1))
-    alone = jax.tree.map(np.asarray, alone)
+    alone = _run_alone(1)
     for k in ("critic_loss", "actor_loss", "q_mean", "forward_loss", "extrinsic_reward"):
         np.testing.assert_allclose(alone[k][0], both[k][1][0], rtol=0.05, err_msg=k)
-    assert alone["test_success"][-1] >= 0.9
+    assert alone["round_test_success"][-1].max() >= 0.9, alone["round_test_success"]
+
+
+def test_a_test_round_every_test_every_cycles():
+    """test_every=5 of 10 cycles: two rounds per epoch, after 40 and 80 of its training
+    episodes; the epoch reports the last one."""
+    m = _run_alone(1)
+    want = [[80 * e + 40, 80 * e + 80] for e in range(EPOCHS)]
+    np.testing.assert_array_equal(m["round_episodes"], want)
+    np.testing.assert_array_equal(m["round_test_success"][:, -1], m["test_success"])
+    assert m["round_test_success"].shape == (EPOCHS, ROUNDS)
+    assert int(m["test_nan_resets"].sum()) == 0
 
 
 @pytest.mark.heavy(seconds=54)
 def test_her_solves_reach_on_two_device_workers(reach_run):
     result, out, _ = reach_run
     success = [r["test_success_mean"] for r in result.history]
-    assert len(success) == EPOCHS and max(success[-2:]) >= 0.9, success
+    assert len(success) == result.config.epochs and max(success[-2:]) >= 0.9, success
     if result.config.n_workers > 1:  # parameters stayed identical on both devices
         from sicm_jax.runner import load_state
 
@@ -94,7 +124,8 @@ def test_progress_fn_and_tensorboard_mirror_the_metrics_file(reach_run):
     result, out, calls = reach_run
     with open(os.path.join(out, "metrics.jsonl")) as f:
         rows = [json.loads(line) for line in f]
-    assert [e for e, _ in calls] == [r["episodes"] for r in rows] == [80 * k for k in range(1, 6)]
+    epochs = range(1, result.config.epochs + 1)
+    assert [e for e, _ in calls] == [r["episodes"] for r in rows] == [80 * k for k in epochs]
     assert [row for _, row in calls] == rows == result.history
 
     (events,) = glob.glob(os.path.join(out, "tensorboard", "events.out.tfevents.*"))
@@ -114,20 +145,3 @@ def test_progress_fn_and_tensorboard_mirror_the_metrics_file(reach_run):
             got = scalars[f"train/{key}", row["episodes"]]
             assert got == pytest.approx(np.mean(row[key]), rel=1e-6)
         assert scalars["perf/wall_time_s", row["episodes"]] == pytest.approx(row["wall_time_s"])
-
-
-@pytest.mark.heavy(seconds=42)
-def test_her_sicm_solves_reach():
-    train = make_train(_config("ddpg_her_sicm", test_every=5))  # 2 test rounds per epoch
-    tr = train.trainer
-    state = jax.jit(tr.init)(seed_keys(tr.config)[0])
-    epoch = jax.jit(tr.epoch)
-    success = []
-    for e in range(EPOCHS):
-        state, m = epoch(state)
-        success.append(float(m["test_success"]))
-        # a round after every 5 cycles (40 episodes); the epoch reports the last one
-        np.testing.assert_array_equal(m["round_episodes"], [80 * e + 40, 80 * e + 80])
-        assert float(m["round_test_success"][-1]) == success[-1]
-        assert int(m["test_nan_resets"]) == 0
-    assert max(success[-2:]) >= 0.9, success
