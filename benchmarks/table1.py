@@ -79,15 +79,30 @@ def stop_options(experiment: dict, run: dict, patience: int) -> dict:
     return {"stop_at_success": experiment["thresholds"][run["env"]], "stop_patience": patience}
 
 
+def has_runs(root: str, experiment: dict, env: str) -> bool:
+    """Whether any of the experiment's runs on `env` has a log under root."""
+    return any(
+        ex.read_log(ex.run_dir(root, r)) is not None for r in experiment["runs"] if r["env"] == env
+    )
+
+
 def build_table(
-    root: str, experiment: dict, budget: ex.Budget, envs_: list[str]
+    root: str,
+    experiment: dict,
+    budget: ex.Budget,
+    envs_: list[str],
+    budgeted: list[str] | None = None,
 ) -> tuple[str, dict]:
+    """The markdown table and its data for `envs_`; the budget (a partial grid's caps)
+    applies to the `budgeted` envs (default: all of them), the others as planned."""
     thresholds = experiment["thresholds"]
+    budgeted = envs_ if budgeted is None else budgeted
     data: dict = {}
     for r in experiment["runs"]:
         if r["env"] not in envs_:
             continue
-        r = budget.apply(r)
+        if r["env"] in budgeted:
+            r = budget.apply(r)
         log = ex.read_log(ex.run_dir(root, r))
         entry = {"planned": r, "partial": ex.is_partial(r)}
         if log is not None:
@@ -257,7 +272,10 @@ def main(argv: list[str] | None = None) -> int:
         except cli.RunInterrupted as e:  # saved at a chunk boundary: the same command resumes
             command = ["python", "benchmarks/table1.py", *(sys.argv[1:] if argv is None else argv)]
             return cli.report_interrupt(e, command)
-    text, data = build_table(args.root, experiment, budget, args.envs)
+    # The table shows every env with runs under ROOT, not only those run now, so that
+    # running the grid one env at a time never drops the rows already there.
+    shown = [e for e in ENV_NAMES if e in args.envs or has_runs(args.root, experiment, e)]
+    text, data = build_table(args.root, experiment, budget, shown, budgeted=args.envs)
     header = (
         f"# Table I reproduction\n\nCommand: `python benchmarks/table1.py {' '.join(argv if argv is not None else sys.argv[1:])}`  \n"
         f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores, no GPU; written {time.strftime('%Y-%m-%d %H:%M')}.  \n"

@@ -129,3 +129,31 @@ def test_an_interrupted_campaign_exits_130_with_the_command_that_resumes_it(
     assert len(started) == 1  # the next runs of the grid do not start
     assert err[0].startswith("interrupted in epoch 2 after cycle 7 of 50; saved there")
     assert err[1] == "resume: python benchmarks/" + script + " " + " ".join(argv)
+
+
+def test_table1_keeps_the_rows_of_envs_not_run_now(tmp_path, capsys, monkeypatch):
+    """Running the grid one env at a time (`--envs push`) rewrites ROOT/table1.md with
+    every env that has runs under ROOT: a finished Reach run (the committed logs of
+    results/v2) keeps its row, with its first crossing of 100% found here by brute force."""
+    import json
+    import shutil
+
+    run = os.path.join(ROOT, "results", "v2", "runs", "reach", "ddpg_her")
+    shutil.copytree(run, tmp_path / "runs" / "reach" / "ddpg_her")
+    crossing = None
+    with open(os.path.join(run, "metrics.jsonl")) as f:
+        for row in map(json.loads, f):
+            for test in row["tests"]:
+                if crossing is None and sum(test["test_success"]) >= len(test["test_success"]):
+                    crossing = test["episodes"]
+    assert crossing is not None
+    module = _script_module("table1.py", monkeypatch)
+    assert module.main(["--envs", "push", "--collect-only", "--root", str(tmp_path)]) == 0
+    table = (tmp_path / "table1.md").read_text()
+    lines = table.splitlines()
+    header = next(line for line in lines if line.startswith("| method |"))  # Table I itself
+    assert "Reach (100.0%)" in header and "Push (100.0%)" in header
+    her = lines[lines.index(header) + 2]
+    assert her.startswith("| DDPG+HER |"), her
+    assert f"| {crossing:,} (" in her, her
+    assert "| push | ddpg_her | - | not run |" in table
