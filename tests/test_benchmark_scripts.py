@@ -10,9 +10,8 @@ import subprocess
 import sys
 
 import pytest
+from bench_scripts import BENCHMARKS, ROOT, load
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-BENCHMARKS = os.path.join(ROOT, "benchmarks")
 SCRIPTS = sorted(f for f in os.listdir(BENCHMARKS) if f.endswith(".py") and not f.startswith("_"))
 
 
@@ -87,17 +86,6 @@ def test_table1_from_another_folder_finds_the_checkouts_experiments(tmp_path):
     assert probe.stdout.strip() == os.path.join(ROOT, "sicm_jax", "__init__.py")
 
 
-def _script_module(name: str, monkeypatch):
-    """A script imported as a module, with benchmarks/ on sys.path as when it runs."""
-    import importlib.util
-
-    monkeypatch.syspath_prepend(BENCHMARKS)
-    spec = importlib.util.spec_from_file_location(f"bench_{name}", os.path.join(BENCHMARKS, name))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 @pytest.mark.parametrize(
     "script, argv",
     [
@@ -115,7 +103,7 @@ def test_an_interrupted_campaign_exits_130_with_the_command_that_resumes_it(
 
     from sicm_jax.cli import RunInterrupted
 
-    module = _script_module(script, monkeypatch)
+    module = load(script)
     started = []
 
     def interrupted(config, out_dir, quiet):
@@ -131,7 +119,7 @@ def test_an_interrupted_campaign_exits_130_with_the_command_that_resumes_it(
     assert err[1] == "resume: python benchmarks/" + script + " " + " ".join(argv)
 
 
-def test_table1_keeps_the_rows_of_envs_not_run_now(tmp_path, capsys, monkeypatch):
+def test_table1_keeps_the_rows_of_envs_not_run_now(tmp_path):
     """Running the grid one env at a time (`--envs push`) rewrites ROOT/table1.md with
     every env that has runs under ROOT: a finished Reach run (the committed logs of
     results/v2) keeps its row, with its first crossing of 100% found here by brute force."""
@@ -147,7 +135,7 @@ def test_table1_keeps_the_rows_of_envs_not_run_now(tmp_path, capsys, monkeypatch
                 if crossing is None and sum(test["test_success"]) >= len(test["test_success"]):
                     crossing = test["episodes"]
     assert crossing is not None
-    module = _script_module("table1.py", monkeypatch)
+    module = load("table1.py")
     assert module.main(["--envs", "push", "--collect-only", "--root", str(tmp_path)]) == 0
     table = (tmp_path / "table1.md").read_text()
     lines = table.splitlines()

@@ -178,13 +178,9 @@ def test_rows_without_test_rounds_are_one_round_per_epoch():
 
 
 def test_table1_per_seed_summary_is_the_median_with_misses_counted_last():
-    import importlib.util
-    import os
+    from bench_scripts import load
 
-    path = os.path.join(os.path.dirname(os.path.dirname(__file__)), "benchmarks", "table1.py")
-    spec = importlib.util.spec_from_file_location("table1_bench", path)
-    table1 = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(table1)
+    table1 = load("table1.py")
     for crossings in ([800, None, 400, 1200, None], [400, None], [400, 800], [None], [1600]):
         got = table1.seed_summary(crossings)
         # a seed that never crossed is later than every crossing: +inf for numpy's median
@@ -198,13 +194,9 @@ def test_table1_per_seed_summary_is_the_median_with_misses_counted_last():
 
 
 def test_curves_prints_each_seeds_and_the_means_first_crossing():
-    import importlib.util
-    import os
+    from bench_scripts import load
 
-    path = os.path.join(os.path.dirname(os.path.dirname(__file__)), "benchmarks", "curves.py")
-    spec = importlib.util.spec_from_file_location("curves_bench", path)
-    curves = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(curves)
+    curves = load("curves.py")
     rows, _ = _rows_with_rounds()  # rounds every 200 episodes; means 0.1 0.5 0.9 1.0 ...
     assert curves.crossings_line(rows, 0.5) == (">= 50%: per seed 600 / 400; mean over seeds 400")
     assert curves.crossings_line(rows, 1.0) == ">= 100%: per seed 600 / 800; mean over seeds 800"
