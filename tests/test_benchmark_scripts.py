@@ -46,41 +46,28 @@ def test_script_puts_checkout_first(script):
     )
 
 
+def _python_elsewhere(folder, *args: str) -> subprocess.CompletedProcess:
+    """This Python, started in `folder` with no PYTHONPATH."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    return subprocess.run(
+        [sys.executable, *args], cwd=folder, env=env, capture_output=True, text=True, timeout=300
+    )
+
+
 def test_table1_from_another_folder_finds_the_checkouts_experiments(tmp_path):
     """Started from an unrelated folder with no PYTHONPATH, table1.py loads
     experiments/table1.json from this checkout and writes its (empty) table."""
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    proc = subprocess.run(
-        [
-            sys.executable,
-            os.path.join(BENCHMARKS, "table1.py"),
-            "--root",
-            str(tmp_path / "grid"),
-            "--envs",
-            "reach",
-            "--collect-only",
-        ],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    table1 = os.path.join(BENCHMARKS, "table1.py")
+    grid = str(tmp_path / "grid")
+    proc = _python_elsewhere(tmp_path, table1, "--root", grid, "--envs", "reach", "--collect-only")
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "| reach | ddpg_her_sicm | - | not run |" in proc.stdout
-    probe = subprocess.run(
-        [
-            sys.executable,
-            "-c",
-            "import sys; sys.path.insert(0, sys.argv[1]); import _checkout, sicm_jax;"
-            " print(sicm_jax.__file__)",
-            BENCHMARKS,
-        ],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=120,
+    probe = _python_elsewhere(
+        tmp_path,
+        "-c",
+        "import sys; sys.path.insert(0, sys.argv[1]); import _checkout, sicm_jax;"
+        " print(sicm_jax.__file__)",
+        BENCHMARKS,
     )
     assert probe.returncode == 0, probe.stderr[-2000:]
     assert probe.stdout.strip() == os.path.join(ROOT, "sicm_jax", "__init__.py")
