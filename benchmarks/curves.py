@@ -30,10 +30,6 @@ from sicm_jax.plot import plot
 from sicm_jax.runner import run_or_report
 
 
-def _argv(argv: list[str] | None) -> list[str]:
-    return list(sys.argv[1:] if argv is None else argv)
-
-
 def main(argv: list[str] | None = None) -> int:
     p = cli.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -70,7 +66,8 @@ def main(argv: list[str] | None = None) -> int:
             for r in runs:
                 refused += not run_or_report(ex.run_config(r), ex.run_dir(args.root, r), args.quiet)
         except cli.RunInterrupted as e:  # saved at a chunk boundary: the same command resumes
-            return cli.report_interrupt(e, ["python", "benchmarks/curves.py", *_argv(argv)])
+            command = ["python", "benchmarks/curves.py", *(sys.argv[1:] if argv is None else argv)]
+            return cli.report_interrupt(e, command)
     done = [r for r in runs if ex.read_log(ex.run_dir(args.root, r)) is not None]
     dirs = [ex.run_dir(args.root, r) for r in done]
     labels = [r.get("name") for r in done]
