@@ -3,6 +3,10 @@ the same few programs (one set per task, fixed batch shapes)."""
 
 from __future__ import annotations
 
+import compile_level  # noqa: F401  (XLA optimisation level 1: before JAX starts)
+
+# isort: split
+
 import envs  # noqa: F401  (XLA flags and log level: before JAX loads)
 
 # isort: split

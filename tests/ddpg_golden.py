@@ -4,7 +4,13 @@ whose per-cycle metrics and final parameter sums were written to
 existed (commit recorded in the file). `tests/test_learners.py` reruns them with today's
 code and requires the same numbers, so the refactor cannot silently change DDPG.
 
-    python tests/ddpg_golden.py     # rewrite the file (only when DDPG is meant to change)
+    python tests/ddpg_golden.py          # rewrite the file (only when DDPG is meant to change)
+    python tests/ddpg_golden.py --print  # today's numbers as JSON on stdout (the test's way)
+
+Both run at XLA's default backend optimisation level, as every run outside the test
+suite does: the file was written there, and a 1-epoch run at another level rounds
+differently and drifts past the test's tolerance (the suite compiles at level 1,
+tests/compile_level.py, so the test runs this script in a process of its own).
 """
 
 from __future__ import annotations
@@ -51,6 +57,9 @@ def run(name: str) -> dict:
 
 
 def main() -> None:
+    if sys.argv[1:] == ["--print"]:
+        print(json.dumps({name: run(name) for name in RUNS}))
+        return
     commit = subprocess.run(
         ["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=os.path.dirname(__file__)
     ).stdout.strip()

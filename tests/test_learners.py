@@ -6,14 +6,17 @@ refactor (tests/ddpg_golden.py, written by the trainer before learners/ existed)
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from compile_level import without_level
 from ddpg_golden import PATH as GOLDEN_PATH
 from ddpg_golden import RUNS as GOLDEN_RUNS
-from ddpg_golden import run as golden_run
 from handwritten import adam_step, adam_tree, batch, mlp
 
 from sicm_jax.config import LEARNER_DEFAULTS, METHODS, TrainConfig, preset
@@ -244,11 +247,29 @@ def test_method_grammar_learner_defaults_and_errors():
 
 
 # --------------------------------------------------------------- DDPG unchanged
+@pytest.fixture(scope="module")
+def golden_today():
+    """Today's numbers for the golden runs, from a process that compiles at XLA's default
+    optimisation level, where the file was written (this suite compiles at level 1)."""
+    tests = os.path.dirname(os.path.dirname(GOLDEN_PATH))
+    env = without_level(dict(os.environ))  # and this checkout's code, not an installed copy:
+    env["PYTHONPATH"] = os.pathsep.join([os.path.dirname(tests), env.get("PYTHONPATH", "")])
+    res = subprocess.run(
+        [sys.executable, os.path.join(tests, "ddpg_golden.py"), "--print"],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        env=env,
+    )
+    assert res.returncode == 0, res.stderr[-3000:]
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
 @pytest.mark.parametrize("name", sorted(GOLDEN_RUNS))
-def test_ddpg_numbers_unchanged_by_the_learner_refactor(name):
+def test_ddpg_numbers_unchanged_by_the_learner_refactor(name, golden_today):
     with open(GOLDEN_PATH) as f:
         want = json.load(f)["runs"][name]
-    got = golden_run(name)
+    got = golden_today[name]
     assert set(got) == set(want)
     for k in want:
         np.testing.assert_allclose(got[k], want[k], rtol=1e-5, atol=1e-7, err_msg=k)
