@@ -19,6 +19,7 @@ import envs  # noqa: F401  (XLA flags before JAX)
 
 # isort: split
 
+import argparse
 import json
 import os
 import subprocess
@@ -57,7 +58,9 @@ def run(name: str) -> dict:
 
 
 def main() -> None:
-    if sys.argv[1:] == ["--print"]:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--print", action="store_true", help="print today's numbers, write nothing")
+    if p.parse_args().print:
         print(json.dumps({name: run(name) for name in RUNS}))
         return
     commit = subprocess.run(

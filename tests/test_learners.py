@@ -253,7 +253,8 @@ def golden_today():
     optimisation level, where the file was written (this suite compiles at level 1)."""
     tests = os.path.dirname(os.path.dirname(GOLDEN_PATH))
     env = without_level(dict(os.environ))  # and this checkout's code, not an installed copy:
-    env["PYTHONPATH"] = os.pathsep.join([os.path.dirname(tests), env.get("PYTHONPATH", "")])
+    paths = [os.path.dirname(tests), *filter(None, env.get("PYTHONPATH", "").split(os.pathsep))]
+    env["PYTHONPATH"] = os.pathsep.join(paths)
     res = subprocess.run(
         [sys.executable, os.path.join(tests, "ddpg_golden.py"), "--print"],
         capture_output=True,
