@@ -7,6 +7,7 @@ everything). Saves the total, the pass/fail counts and the slowest tests.
 
     python benchmarks/test_suite_time.py                 # the cache as it is
     python benchmarks/test_suite_time.py --cache empty   # a cold start
+    python benchmarks/test_suite_time.py --cache warm    # a cold start, then warm: the same new cache
     python benchmarks/test_suite_time.py --cache none
     python benchmarks/test_suite_time.py --workers 0     # in one process, no pytest-xdist
 
@@ -35,37 +36,17 @@ from sicm_jax import cli
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = cli.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+def run_suite(env: dict[str, str], workers: list[str]) -> dict:
+    """One `python -m pytest -q` in a fresh process: wall time, counts, slowest tests."""
+    t0 = time.time()
+    proc = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "--durations=25", *workers],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
     )
-    p.add_argument("--cache", choices=["as-is", "empty", "none"], default="as-is")
-    p.add_argument("--workers", default=None, help="pytest -n: a count, or auto (the default)")
-    p.add_argument(
-        "--out",
-        default=None,
-        help="default benchmarks/results/test_suite_{cache}[_n{workers}].json",
-    )
-    args = p.parse_args(argv)
-    name = args.cache if args.workers is None else f"{args.cache}_n{args.workers}"
-    out = args.out or os.path.join(ROOT, "benchmarks", "results", f"test_suite_{name}.json")
-    workers = [] if args.workers is None else ["-n", args.workers]
-    env = {k: v for k, v in os.environ.items() if k != "TF_CPP_MIN_LOG_LEVEL"}
-    with tempfile.TemporaryDirectory() as tmp:
-        if args.cache == "empty":
-            env = {k: v for k, v in env.items() if not k.startswith("JAX_COMPILATION")}
-            env["SICM_COMPILATION_CACHE"] = os.path.join(tmp, "xla")
-        elif args.cache == "none":
-            env["SICM_NO_COMPILATION_CACHE"] = "1"
-        t0 = time.time()
-        proc = subprocess.run(
-            [sys.executable, "-m", "pytest", "-q", "--durations=25", *workers],
-            cwd=ROOT,
-            env=env,
-            capture_output=True,
-            text=True,
-        )
-        wall = time.time() - t0
+    wall = time.time() - t0
     text = proc.stdout + proc.stderr
     counts = {
         k: int(n)
@@ -74,34 +55,74 @@ def main(argv: list[str] | None = None) -> int:
         )
     }
     slowest = re.findall(r"^(\d+\.\d+)s (call|setup|teardown)\s+(\S+)", text, re.M)
-    rows = [
-        {
-            "cache": args.cache,
-            "wall_s": wall,
-            "returncode": proc.returncode,
-            **counts,
-            "slowest": [{"s": float(s), "when": w, "test": t} for s, w, t in slowest],
-        }
-    ]
+    return {
+        "wall_s": wall,
+        "returncode": proc.returncode,
+        **counts,
+        "slowest": [{"s": float(s), "when": w, "test": t} for s, w, t in slowest],
+        "summary": text.splitlines()[-1],
+    }
+
+
+def save(argv, out: str, cache: str, row: dict, workers: list[str], name: str) -> None:
+    counts = {
+        k: v for k, v in row.items() if k in ("passed", "failed", "skipped", "error", "errors")
+    }
     lines = [
-        f"python -m pytest -q {' '.join(workers)}, compilation cache {args.cache}: "
-        f"{wall / 60:.1f} min, "
-        f"exit {proc.returncode}, {counts}",
+        f"python -m pytest -q {' '.join(workers)}, compilation cache {cache}: "
+        f"{row['wall_s'] / 60:.1f} min, exit {row['returncode']}, {counts}",
         "",
         "| seconds | phase | test |",
         "|---:|---|---|",
-        *[f"| {s} | {w} | {t} |" for s, w, t in slowest],
+        *[f"| {t['s']} | {t['when']} | {t['test']} |" for t in row["slowest"]],
     ]
     report.save(
         "test_suite_time.py",
         argv,
         out,
-        rows,
+        [{"cache": cache, **row}],
         lines,
-        summary=text.splitlines()[-1],
-        xdist_workers=args.workers or f"auto: {max(1, min(os.cpu_count() or 1, 4))}",
+        summary=row["summary"],
+        xdist_workers=name,
     )
-    return proc.returncode
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = cli.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--cache", choices=["as-is", "empty", "warm", "none"], default="as-is")
+    p.add_argument("--workers", default=None, help="pytest -n: a count, or auto (the default)")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="default benchmarks/results/test_suite_{cache}[_n{workers}].json "
+        "(--cache warm: also the _empty file of its first run)",
+    )
+    args = p.parse_args(argv)
+
+    def out_for(cache: str) -> str:
+        name = cache if args.workers is None else f"{cache}_n{args.workers}"
+        default = os.path.join(ROOT, "benchmarks", "results", f"test_suite_{name}.json")
+        return args.out if args.out and cache == args.cache else default
+
+    workers = [] if args.workers is None else ["-n", args.workers]
+    name = args.workers or f"auto: {max(1, min(os.cpu_count() or 1, 4))}"
+    env = {k: v for k, v in os.environ.items() if k != "TF_CPP_MIN_LOG_LEVEL"}
+    with tempfile.TemporaryDirectory() as tmp:
+        if args.cache in ("empty", "warm"):
+            env = {k: v for k, v in env.items() if not k.startswith("JAX_COMPILATION")}
+            env["SICM_COMPILATION_CACHE"] = os.path.join(tmp, "xla")
+        elif args.cache == "none":
+            env["SICM_NO_COMPILATION_CACHE"] = "1"
+        if args.cache == "warm":  # the same new cache twice: filled, then warm
+            first = run_suite(env, workers)
+            save(argv, out_for("empty"), "empty", first, workers, name)
+            if first["returncode"] != 0:
+                return first["returncode"]
+        row = run_suite(env, workers)
+    save(argv, out_for(args.cache), args.cache, row, workers, name)
+    return row["returncode"]
 
 
 if __name__ == "__main__":
