@@ -1,7 +1,7 @@
 """The test suite compiles at XLA's backend optimisation level 1, not XLA's default 3.
 
 Why: the suite is compile-bound. At level 1 each MJX program compiles ~35% faster and
-runs up to ~10% slower (benchmarks/xla_opt_level.py, README), and its results differ
+runs 0-14% slower (benchmarks/xla_opt_level.py, README), and its results differ
 from level 3's in the last bits (LLVM fuses other multiply-adds), which no test
 depends on: every exact comparison is between programs of one level, every other one
 has a tolerance. Runs outside the tests keep XLA's default. Imported by conftest.py
