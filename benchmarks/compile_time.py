@@ -68,11 +68,9 @@ def one_run(args: list[str], env: dict[str, str], tmp: str, name: str) -> dict[s
     }
 
 
-def stages(args: list[str], tmp: str) -> list[dict]:
-    """Per program of the runner (cycles, test), as the runner makes it
-    (`Trainer.program`): without the trace cache (traced, lowered and exported in
-    memory, then compiled: a load from the compilation cache) and with it (read from
-    the trace cache, then compiled: the same load)."""
+def runner_programs(args: list[str], tmp: str) -> tuple:
+    """The trainer, its initial state and its chunk programs (label, runner name, fn)
+    for `sicm_jax.run` overrides `args`, as the runner makes them (run dir: `tmp`)."""
     import envs  # noqa: F401  (XLA flags, the cache: before JAX loads)
 
     # isort: split
@@ -85,15 +83,23 @@ def stages(args: list[str], tmp: str) -> list[dict]:
     config, options = parse(args)
     config = pin_start(config.resolve(), tmp, resuming=False)  # the config the run trains
     trainer = make_train(config).trainer
-    state = trainer.init_seeds()
     chunk = max(1, min(options["chunk_cycles"], config.test_every))
     programs = (
-        ("cycles", f"cycles_{chunk}", jax.vmap(lambda s: trainer.cycles(s, chunk))),
+        (f"cycles ({chunk})", f"cycles_{chunk}", jax.vmap(lambda s: trainer.cycles(s, chunk))),
         ("test", "test", jax.vmap(trainer.test)),
     )
+    return trainer, trainer.init_seeds(), programs
+
+
+def stages(args: list[str], tmp: str) -> list[dict]:
+    """Per program of the runner (cycles, test), as the runner makes it
+    (`Trainer.program`): without the trace cache (traced, lowered and exported in
+    memory, then compiled: a load from the compilation cache) and with it (read from
+    the trace cache, then compiled: the same load)."""
+    trainer, state, programs = runner_programs(args, tmp)
     rows = []
     for label, name, fn in programs:
-        row = {"program": label}
+        row = {"program": label.split(" ")[0]}
         for case, store in (("no_trace_cache", False), ("trace_cache", True)):
             trainer.store_programs = store
             program = trainer.program(name, fn)

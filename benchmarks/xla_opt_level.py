@@ -30,6 +30,7 @@ import tempfile
 import time
 
 import report
+from compile_time import runner_programs
 
 from sicm_jax import cli
 
@@ -49,28 +50,13 @@ CONFIGS = {
 
 def measure(args: list[str]) -> list[dict]:
     """In this process: each runner program traced, lowered, compiled and run twice."""
-    import envs  # noqa: F401  (XLA flags: before JAX loads)
-
-    # isort: split
     import jax
     import numpy as np
 
-    from sicm_jax.run import parse
-    from sicm_jax.runner import pin_start
-    from sicm_jax.train import make_train
-
     with tempfile.TemporaryDirectory() as tmp:
-        config, options = parse(args)
-        config = pin_start(config.resolve(), tmp, resuming=False)
-        trainer = make_train(config).trainer
-        state = trainer.init_seeds()
-        chunk = max(1, min(options["chunk_cycles"], config.test_every))
-        programs = (
-            (f"cycles ({chunk})", jax.vmap(lambda s: trainer.cycles(s, chunk))),
-            ("test", jax.vmap(trainer.test)),
-        )
+        _, state, programs = runner_programs(args, tmp)
         rows = []
-        for name, fn in programs:
+        for name, _, fn in programs:
             t0 = time.perf_counter()
             lowered = jax.jit(fn).lower(state)
             t1 = time.perf_counter()
