@@ -121,6 +121,9 @@ def initialize(group: ProcessGroup) -> None:
             num_processes=group.num_processes,
             process_id=group.process_id,
         )
+    from sicm_jax import cache_keys
+
+    cache_keys.install()  # process 1.. read the programs process 0 put in the cache
     try:
         jax.distributed.initialize(**kw)
     except Exception as e:  # a coordinator that never came up, a port in use, ...

@@ -275,7 +275,9 @@ def _saved_allocation(trainer: Trainer, saved: int) -> Trainer:
     run planned for other epochs), to restore into."""
     if saved == trainer.local_capacity:
         return trainer
-    return Trainer(trainer.config, trainer.env, capacity=saved)
+    resized = Trainer(trainer.config, trainer.env, capacity=saved)
+    resized.store_programs = trainer.store_programs  # same env; the key has the capacity
+    return resized
 
 
 def _resume_allocation(trainer: Trainer, saved: int) -> Trainer:

@@ -8,6 +8,7 @@ policies, TensorBoard events, and only process 0 wrote the run's files."""
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import signal
@@ -106,6 +107,52 @@ def test_two_processes_equal_one_survive_a_lost_process_and_a_sigterm_and_resume
     # orbax wrote each process's own part of the buffers
     last = os.path.join(out, "checkpoints", "4", "default")
     assert {"ocdbt.process_0", "ocdbt.process_1"} <= set(os.listdir(last))
+
+
+def _cache_run(cache: str) -> list[dict]:
+    """Both processes of tests/two_process_cache.py on the compilation cache `cache`."""
+    port = free_port()
+    script = os.path.join(os.path.dirname(__file__), "two_process_cache.py")
+    env = _env(JAX_COMPILATION_CACHE_DIR=cache, JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [os.getcwd(), env.get("PYTHONPATH")]))
+    procs = [
+        subprocess.Popen(
+            [sys.executable, script, str(k), str(port)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+        for k in (0, 1)
+    ]
+    outs = [p.communicate(timeout=300) for p in procs]
+    for p, (_, err) in zip(procs, outs):
+        assert p.returncode == 0, err[-3000:]
+    return [json.loads(out.splitlines()[-1]) for out, _ in outs]
+
+
+def test_every_process_reads_the_programs_process_0_cached(tmp_path):
+    """JAX writes the persistent cache from process 0 only; on CPU its key used to
+    differ per process, so process 1 recompiled every program on every start
+    (sicm_jax/cache_keys.py). Second start: both processes find the program."""
+    cache = str(tmp_path / "xla")
+    first = _cache_run(cache)
+    assert [r["hits"] for r in first] == [0, 0]
+    second = _cache_run(cache)
+    assert all(r["hits"] >= 1 for r in second), second
+    assert len({r["total"] for r in first + second}) == 1  # one result everywhere
+
+
+def test_a_process_independent_key_drops_only_the_device_entries():
+    from sicm_jax.cache_keys import without_field
+
+    # field 1 (length-delimited) twice, a varint field 2, field 5 with bytes
+    message = b"\x0a\x00" + b"\x0a\x02\x10\x01" + b"\x10\x96\x01" + b"\x2a\x03abc"
+    assert without_field(message, 1) == b"\x10\x96\x01" + b"\x2a\x03abc"
+    assert without_field(message, 5) == b"\x0a\x00\x0a\x02\x10\x01\x10\x96\x01"
+    for broken in (b"\x0a\x05ab", b"\x10", b"\x0b\x00"):  # cut short; wire type 3
+        with pytest.raises(ValueError):
+            without_field(broken, 1)
 
 
 def test_the_process_group_comes_from_options_then_environment():
