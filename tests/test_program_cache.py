@@ -143,3 +143,17 @@ def test_a_new_process_runs_a_stored_linear_algebra_program(tmp_path):
     assert traced == "1" and traced_again == "0"
     assert value == direct == again
     assert os.listdir(tmp_path / "xla" / "sicm_traces")
+
+
+def test_a_trainer_resized_to_restore_a_checkpoint_keeps_the_trace_cache_setting():
+    """A run resumed with fewer epochs restores into a trainer of the saved allocation;
+    its programs are keyed by that capacity, so they may be read from the cache, unless
+    the trainer's env was passed in (a test's fault injection: the key cannot see it)."""
+    from sicm_jax import make_train, preset
+    from sicm_jax.runner import _saved_allocation
+
+    trainer = make_train(preset("ddpg_her", env="reach", schedule="ci", epochs=1)).trainer
+    bigger = _saved_allocation(trainer, 2 * trainer.local_capacity)
+    assert bigger.local_capacity == 2 * trainer.local_capacity and bigger.store_programs
+    injected = make_train(trainer.config, env=trainer.env).trainer
+    assert not _saved_allocation(injected, 2 * injected.local_capacity).store_programs
