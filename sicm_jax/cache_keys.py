@@ -4,9 +4,8 @@ Why: JAX keys its persistent compilation cache by, among others, the serialised 
 topology. On CPU (jax 0.9) that topology lists only the process's own device, with its
 process index, so process 1 computes another key than process 0 for the same program,
 on the same devices. JAX writes the cache from process 0 only, so every other process
-missed and recompiled every program on every start: in a two-process run on this
-machine each start waited ~40 s for process 1's compiles, warm cache or not (the
-multi-process test spent most of its time there). JAX's documentation says that every
+missed and recompiled every program on every start, warm cache or not, while process
+0 waited for it (the multi-process test spent most of its time there). JAX's documentation says that every
 process reads what process 0 wrote; this makes it so on CPU.
 
 How: the accelerator part of the key hashes the topology with its device entries cut
