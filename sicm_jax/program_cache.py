@@ -38,7 +38,7 @@ import numpy as np
 FORMAT = 1
 SUBDIR = "sicm_traces"
 # Libraries whose code ends up in the traced programs (or decides how they are traced).
-LIBRARIES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "flax", "optax", "numpy")
+LIBRARIES = ("jax", "jaxlib", "ml_dtypes", "mujoco", "mujoco-mjx", "flax", "optax", "numpy")
 _PACKAGES = ("sicm_jax", "envs")
 
 _traced_here = 0  # programs this process traced (not read from the cache)
