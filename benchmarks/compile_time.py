@@ -8,6 +8,7 @@ wall-clock times (SICM_TIMINGS) and this script measures from the moment it star
 process:
 
     imports      until the run starts (Python, JAX, MJX, the package)
+    cycle start  until the first cycle is dispatched (its program ready: compiled or loaded)
     first cycle  until the first chunk of cycles has run (compiles the cycle program)
     first epoch  until the first epoch is done (also compiles the test and epoch-end)
     total        until the process exits
@@ -62,6 +63,7 @@ def one_run(args: list[str], env: dict[str, str], tmp: str, name: str) -> dict[s
         m = json.load(f)
     return {
         "imports_s": m["run_start"] - t0,
+        "cycle_start_s": m["first_cycle_start"] - t0,
         "first_cycle_s": m["first_cycle"] - t0,
         "first_epoch_s": m["first_epoch"] - t0,
         "total_s": end - t0,
@@ -148,7 +150,8 @@ def main(argv: list[str] | None = None) -> int:
             row = {"case": name, **one_run(args.args, env, tmp, name)}
             rows.append(row)
             print(
-                f"{name:14s} imports {row['imports_s']:5.1f} s  first cycle {row['first_cycle_s']:5.1f} s  "
+                f"{name:14s} imports {row['imports_s']:5.1f} s  cycle start "
+                f"{row['cycle_start_s']:5.1f} s  first cycle {row['first_cycle_s']:5.1f} s  "
                 f"first epoch {row['first_epoch_s']:5.1f} s  total {row['total_s']:5.1f} s",
                 flush=True,
             )
@@ -164,12 +167,13 @@ def main(argv: list[str] | None = None) -> int:
     lines = [
         f"sicm_jax.run {' '.join(args.args)}: seconds from the process start",
         "",
-        "| cache | imports | first cycle | first epoch | total |",
-        "|---|---:|---:|---:|---:|",
+        "| cache | imports | first cycle starts | first chunk done | first epoch | total |",
+        "|---|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['case']} | {r['imports_s']:.1f} | {r['first_cycle_s']:.1f} | "
+            f"| {r['case']} | {r['imports_s']:.1f} | {r['cycle_start_s']:.1f} | "
+            f"{r['first_cycle_s']:.1f} | "
             f"{r['first_epoch_s']:.1f} | {r['total_s']:.1f} |"
         )
     lines += [

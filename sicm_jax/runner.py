@@ -460,6 +460,8 @@ def run(
                     if index <= skip:  # ran before the Ctrl-C this run resumes from
                         continue
                     state, m = cycle_fns[n](state)
+                    if chunks_done == 0:  # programs loaded, the first cycle dispatched
+                        milestones["first_cycle_start"] = time.time()
                     parts.append(m)
                     jax.block_until_ready(m)
                     chunks_done += 1
