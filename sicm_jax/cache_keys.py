@@ -5,8 +5,9 @@ topology. On CPU (jax 0.9) that topology lists only the process's own device, wi
 process index, so process 1 computes another key than process 0 for the same program,
 on the same devices. JAX writes the cache from process 0 only, so every other process
 missed and recompiled every program on every start, warm cache or not, while process
-0 waited for it (the multi-process test spent most of its time there). JAX's documentation says that every
-process reads what process 0 wrote; this makes it so on CPU.
+0 waited for it (the multi-process test spent most of its time there). JAX's
+documentation says that every process reads what process 0 wrote; this makes it so on
+CPU.
 
 How: the accelerator part of the key hashes the topology with its device entries cut
 out (the CPU's target triple, model and features stay in, so a machine of another CPU
