@@ -14,7 +14,7 @@ module after the ones above it (seconds, wall clock, from Python's own start).
 
 from __future__ import annotations
 
-import _checkout  # noqa: F401  (this checkout's code, not an installed copy)
+import _checkout  # this checkout's code, not an installed copy (and its ROOT)
 
 # isort: split
 
