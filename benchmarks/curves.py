@@ -1,8 +1,10 @@
 """Fig. 3 / Fig. 4 style learning curves (mean test success vs training episodes, one
 std over seeds shaded): runs the experiment's grid resumably (or only collects it),
-then draws one PNG per experiment with sicm_jax.plot.
+then draws one PNG per experiment with sicm_jax.plot. The figures' experiments
+(fig3_*, fig4) share Table I's caps, test resolution and stop rule
+(experiments/README.md), so a run that Table I and a figure both hold is one run.
 
-    python benchmarks/curves.py fig3_reach                  # the paper's budget
+    python benchmarks/curves.py fig3_reach                  # the experiment's caps
     python benchmarks/curves.py fig3_push --epochs 10 --seeds 3 --methods ddpg_her ddpg_her_sicm
     python benchmarks/curves.py fig3_reach --collect-only
     python benchmarks/curves.py clip_push                  # runs with a "name" are labelled by it
@@ -42,6 +44,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--epochs", type=int, default=None, help="cap epochs per run (partial)")
     p.add_argument("--seeds", type=int, default=None, help="cap seeds per run (partial)")
     p.add_argument("--root", default="results")
+    p.add_argument(
+        "--patience",
+        type=int,
+        default=2,
+        help="an experiment with thresholds (fig3_*, fig4): stop a run once its threshold "
+        "held this many consecutive test rounds, as benchmarks/table1.py does",
+    )
+    p.add_argument(
+        "--no-stop", action="store_true", help="run every planned epoch, even past the threshold"
+    )
     p.add_argument("--collect-only", action="store_true")
     p.add_argument("--out", default=None, help="the PNG (default ROOT/EXPERIMENT.png)")
     p.add_argument("--quiet", action="store_true")
@@ -64,7 +76,10 @@ def main(argv: list[str] | None = None) -> int:
     if not args.collect_only:
         try:
             for r in runs:
-                refused += not run_or_report(ex.run_config(r), ex.run_dir(args.root, r), args.quiet)
+                stop = {} if args.no_stop else ex.stop_options(experiment, r, args.patience)
+                refused += not run_or_report(
+                    ex.run_config({**r, **stop}), ex.run_dir(args.root, r), args.quiet
+                )
         except cli.RunInterrupted as e:  # saved at a chunk boundary: the same command resumes
             command = ["python", "benchmarks/curves.py", *(sys.argv[1:] if argv is None else argv)]
             return cli.report_interrupt(e, command)

@@ -73,12 +73,6 @@ def _seed_cell(s: dict) -> str:
     return f"{med} ({s['min']:,}-{s['max']:,}), {s['seeds_reached']}/{s['seeds']} seeds"
 
 
-def stop_options(experiment: dict, run: dict, patience: int) -> dict:
-    """The generic stop rule set for a Table I run: its task's threshold, held for
-    `patience` consecutive test rounds (the cap is the run's epochs)."""
-    return {"stop_at_success": experiment["thresholds"][run["env"]], "stop_patience": patience}
-
-
 def has_runs(root: str, experiment: dict, env: str) -> bool:
     """Whether any of the experiment's runs on `env` has a log under root."""
     return any(
@@ -265,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
             for r in experiment["runs"]:
                 if r["env"] in args.envs and r["method"] in args.methods:
                     r = budget.apply(r)
-                    stop = {} if args.no_stop else stop_options(experiment, r, args.patience)
+                    stop = {} if args.no_stop else ex.stop_options(experiment, r, args.patience)
                     refused += not run_or_report(
                         ex.run_config({**r, **stop}), ex.run_dir(args.root, r), args.quiet
                     )

@@ -68,6 +68,17 @@ def run_config(run: dict[str, Any]) -> TrainConfig:
     return TrainConfig(**{k: v for k, v in run.items() if k != "name"}).resolve()
 
 
+def stop_options(experiment: dict[str, Any], run: dict[str, Any], patience: int = 2) -> dict:
+    """The stop rule of an experiment with `thresholds` (Table I, Figs. 3-4): its task's
+    threshold held for `patience` consecutive test rounds (the cap is the run's epochs);
+    none for an experiment without. Every script that runs such an experiment adds it,
+    so a run two experiments hold (one directory per env and method) is one run."""
+    thresholds = experiment.get("thresholds")
+    if not thresholds:
+        return {}
+    return {"stop_at_success": thresholds[run["env"]], "stop_patience": patience}
+
+
 def run_dir(root: str, run: dict[str, Any]) -> str:
     return os.path.join(root, "runs", run["env"], run_name(run))
 

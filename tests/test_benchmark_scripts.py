@@ -132,3 +132,20 @@ def test_table1_keeps_the_rows_of_envs_not_run_now(tmp_path):
     assert her.startswith("| DDPG+HER |"), her
     assert f"| {crossing:,} (" in her, her
     assert "| push | ddpg_her | - | not run |" in table
+
+
+@pytest.mark.parametrize("script", ["table1.py", "curves.py"])
+def test_table1_and_the_figures_run_a_shared_run_with_one_config(script, tmp_path, monkeypatch):
+    """Table I's Reach DDPG+HER run is also Fig. 3's: either script must hand the runner
+    the same config (the stop rule included), or the second would refuse the first's
+    run directory or train a stopped run on past its threshold; --no-stop drops it."""
+    module = load(script)
+    configs = []
+    monkeypatch.setattr(module, "run_or_report", lambda c, out_dir, quiet: configs.append(c))
+    head = ["--envs", "reach"] if script == "table1.py" else ["fig3_reach"]
+    for extra in ([], ["--no-stop"]):
+        module.main([*head, "--methods", "ddpg_her", "--root", str(tmp_path), "--quiet", *extra])
+    stopped, unstopped = configs
+    assert (stopped.stop_at_success, stopped.stop_patience) == (1.0, 2)
+    assert unstopped.stop_at_success is None
+    assert (stopped.epochs, stopped.test_every, stopped.seeds) == (25, 10, 5)
