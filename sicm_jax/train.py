@@ -411,8 +411,15 @@ class Trainer:
         next process (`program_cache`), keyed by the config and buffer allocation that
         `fn` closes over. Set `store_programs = False` before the first call on a
         trainer whose parts you replace (the key cannot see them)."""
-        key = {"config": self.config.to_dict(), "capacity": self.local_capacity}
-        return Program(fn, name, key, directory="default" if self.store_programs else None)
+        return Program(fn, name, self.program_key(), "default" if self.store_programs else None)
+
+    def program_key(self) -> dict[str, Any]:
+        """What the stored programs depend on: the config without the fields that no
+        program reads (so a run resumed with another cap or stop rule, or a new base
+        seed, reads the same programs), PER's beta horizon, and the buffer allocation."""
+        config = {k: v for k, v in self.config.to_dict().items() if k not in UNTRACED_FIELDS}
+        beta_updates = self.config.beta_updates if self.config.per else None
+        return {"config": config, "beta_updates": beta_updates, "capacity": self.local_capacity}
 
     def train(self, key: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:
         """The whole run: metrics have a leading epoch axis."""
@@ -428,6 +435,13 @@ class Trainer:
             "obs_norm": state.obs_norm,
             "goal_norm": state.goal_norm,
         }
+
+
+# Config fields no stored program reads (tests/test_program_cache.py checks that two
+# trainers differing only in them trace the same programs): the runner's cap and stop
+# rule, the base seed (the seeds' keys are arguments), and PER's beta horizon as
+# written (`beta_updates`, what the sampler uses, is keyed instead).
+UNTRACED_FIELDS = ("epochs", "seed", "stop_at_success", "stop_patience", "per_beta_updates")
 
 
 def _put(x: Any, sharding: jax.sharding.Sharding) -> jax.Array:

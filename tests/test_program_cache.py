@@ -157,3 +157,41 @@ def test_a_trainer_resized_to_restore_a_checkpoint_keeps_the_trace_cache_setting
     assert bigger.local_capacity == 2 * trainer.local_capacity and bigger.store_programs
     injected = make_train(trainer.config, env=trainer.env).trainer
     assert not _saved_allocation(injected, 2 * injected.local_capacity).store_programs
+
+
+def test_config_fields_no_program_reads_leave_the_programs_and_their_key_unchanged():
+    """Trainers whose configs differ only in `UNTRACED_FIELDS` (another cap, stop rule
+    and base seed; PER's beta horizon equal) share one program key, so a resumed or
+    re-seeded run reads the stored programs; this holds only if what they trace is the
+    same, which the init, cycle and test programs' StableHLO (without source locations)
+    shows here."""
+    import dataclasses
+
+    from sicm_jax import preset
+    from sicm_jax.train import UNTRACED_FIELDS, Trainer
+
+    base = preset("ddpg_her_per", env="reach", schedule="ci", epochs=2, buffer_size=1000)
+    other = dataclasses.replace(
+        base, epochs=3, seed=5, stop_at_success=0.5, stop_patience=1, per_beta_updates=100
+    )
+    assert {
+        f.name for f in dataclasses.fields(base) if getattr(base, f.name) != getattr(other, f.name)
+    } == set(UNTRACED_FIELDS)
+    a = Trainer(base)
+    b = Trainer(other, capacity=a.local_capacity)
+    assert a.config.beta_updates == b.config.beta_updates == 100  # 2 epochs x 5 cycles x 10
+    assert a.program_key() == b.program_key()
+    longer = Trainer(dataclasses.replace(other, per_beta_updates=101), capacity=a.local_capacity)
+    assert longer.program_key() != a.program_key()  # the horizon PER anneals over is keyed
+
+    state = jax.jit(jax.vmap(a.init))(jax.random.split(jax.random.PRNGKey(0), 1))
+
+    def modules(trainer):
+        programs = (
+            (jax.vmap(trainer.init), jax.random.split(jax.random.PRNGKey(0), 1)),
+            (jax.vmap(lambda s: trainer.cycles(s, 1)), state),
+            (jax.vmap(trainer.test), state),
+        )
+        return [jax.jit(fn).lower(x).as_text(debug_info=False) for fn, x in programs]
+
+    assert modules(a) == modules(b)
