@@ -55,18 +55,105 @@ def noisy_scripted_episodes(
     return {k: np.stack([e[k] for e in episodes]) for k in episodes[0]}
 
 
+# Every replay of our env in the tests and here is one compiled program per task (MJX
+# programs take 10-20 s each to compile): SIM_BATCH episodes of SIM_STEPS steps, each
+# step optionally re-seeded from a logged observation first. Open loop from a state is
+# no re-seeding; one step or `horizon` steps ahead from logged states pack several
+# windows into each episode, re-seeded at each window's start.
+SIM_BATCH, SIM_STEPS = 16, 50
+
+
+def _as_stepped(state):
+    """`state` with the info keys `env.step` adds, so that a scan carries one structure."""
+    return state.replace(info={"nan_reset": jnp.zeros((), jnp.float32), **state.info})
+
+
 @functools.cache
-def _open_loop(env, horizon: int):
-    """jit(vmap): logged obs + `horizon` actions -> our observations after each step."""
+def simulator(env):
+    """jit(vmap): (states, seed_obs, reseed, actions) -> per step (obs, reward,
+    is_success, nan_resets). Where `reseed[b, t]`, step t starts from
+    `state_from_obs(seed_obs[b, t])` instead of where episode b had got to."""
 
-    def run(obs, actions):
-        def body(s, a):
-            s = env.step(s, a)
-            return s, s.obs["observation"]
+    def episode(state, seed_obs, reseed, actions):
+        def body(s, x):
+            obs, fresh, action = x
+            seeded = _as_stepped(env.state_from_obs(obs))
+            s = jax.tree.map(lambda a, b: jnp.where(fresh, a, b), seeded, s)
+            s = env.step(s, action)
+            return s, (s.obs, s.reward, s.info["is_success"], s.metrics["nan_resets"])
 
-        return jax.lax.scan(body, env.state_from_obs(obs), actions)[1]
+        return jax.lax.scan(body, _as_stepped(state), (seed_obs, reseed, actions))[1]
 
-    return jax.jit(jax.vmap(run))
+    return jax.jit(jax.vmap(episode))
+
+
+@functools.cache
+def _start_states(env):
+    """Any valid states of SIM_BATCH episodes (re-seeded before they matter)."""
+    return jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), SIM_BATCH))
+
+
+def _simulate(env, states, seed_obs: dict, reseed: np.ndarray, actions: np.ndarray):
+    """`simulator(env)` over any number of episodes (rows), SIM_BATCH at a time; a short
+    last batch is filled with copies of its first row. Returns numpy arrays."""
+    n = reseed.shape[0]
+    outs = []
+    for lo in range(0, n, SIM_BATCH):
+        rows = np.arange(lo, lo + SIM_BATCH)
+        rows = np.where(rows < n, rows, lo)
+        out = simulator(env)(
+            jax.tree.map(lambda x, r=rows: x[r], states),
+            {k: v[rows] for k, v in seed_obs.items()},
+            reseed[rows],
+            actions[rows],
+        )
+        keep = min(SIM_BATCH, n - lo)
+        outs.append(jax.tree.map(lambda x, k=keep: np.asarray(x)[:k], out))
+    return jax.tree.map(lambda *xs: np.concatenate(xs), *outs)
+
+
+def replay(env, states, actions: np.ndarray):
+    """Open loop from batched `states` with `actions` [n, T <= SIM_STEPS, 4]: per step
+    (obs, reward, is_success, nan_resets), each [n, T, ...]."""
+    actions = np.asarray(actions, np.float32)
+    n, t = actions.shape[:2]
+    padded = np.zeros((n, SIM_STEPS, actions.shape[2]), np.float32)
+    padded[:, :t] = actions
+    obs = jax.tree.map(lambda x: np.zeros((n, SIM_STEPS, *x.shape[1:]), np.float32), states.obs)
+    out = _simulate(env, states, obs, np.zeros((n, SIM_STEPS), bool), padded)
+    return jax.tree.map(lambda x: x[:, :t], out)
+
+
+def open_loop(env, obs: dict[str, np.ndarray], actions: np.ndarray) -> dict[str, np.ndarray]:
+    """From each of n logged observations `obs` [n, ...], the `horizon` actions
+    `actions` [n, horizon, 4] replayed open loop: our observation dict after each step,
+    [n, horizon, ...]. SIM_STEPS // horizon windows share an episode of the simulator."""
+    actions = np.asarray(actions, np.float32)
+    n, horizon = actions.shape[:2]
+    if not 1 <= horizon <= SIM_STEPS:
+        raise ValueError(f"horizon must be in [1, {SIM_STEPS}], got {horizon}")
+    per_row = SIM_STEPS // horizon
+    rows = -(-n // per_row)
+    item = np.arange(rows * per_row).reshape(rows, per_row)
+    item = np.where(item < n, item, 0)  # a short last row repeats the first window
+    starts = horizon * np.arange(per_row)
+    steps = (starts[:, None] + np.arange(horizon)).ravel()  # [per_row * horizon]
+    seed_obs = {}
+    for k, v in obs.items():
+        full = np.zeros((rows, SIM_STEPS, *v.shape[1:]), np.float32)
+        full[:, starts] = v[item]
+        seed_obs[k] = full
+    reseed = np.zeros((rows, SIM_STEPS), bool)
+    reseed[:, starts] = True
+    acts = np.zeros((rows, SIM_STEPS, actions.shape[2]), np.float32)
+    acts[:, steps] = actions[item].reshape(rows, per_row * horizon, -1)
+    states = jax.tree.map(lambda x: x[np.arange(rows) % SIM_BATCH], _start_states(env))
+    out_obs = _simulate(env, states, seed_obs, reseed, acts)[0]
+    # windows row by row are the items in order: the first n are ours
+    return {
+        k: v[:, steps].reshape(rows * per_row, horizon, *v.shape[2:])[:n]
+        for k, v in out_obs.items()
+    }
 
 
 def _obs_at(episodes: dict, e: np.ndarray, t: np.ndarray) -> dict[str, np.ndarray]:
@@ -89,7 +176,7 @@ def block_errors(env, episodes: dict, horizon: int = 5) -> dict[str, np.ndarray]
     n_ep, t_max = obs.shape[0], obs.shape[1] - 1
     e, t = (a.ravel() for a in np.meshgrid(np.arange(n_ep), np.arange(t_max - horizon + 1)))
     actions = np.stack([episodes["actions"][e, t + k] for k in range(horizon)], 1)
-    ours = np.asarray(_open_loop(env, horizon)(_obs_at(episodes, e, t), actions.astype(np.float32)))
+    ours = open_loop(env, _obs_at(episodes, e, t), actions)["observation"]
     real = np.stack([obs[e, t + 1 + k] for k in range(horizon)], 1)
     start = obs[e, t, 3:6]
     dt = env.config.ctrl_dt
@@ -135,9 +222,7 @@ def lift_height_errors(env, episodes: dict) -> dict[str, np.ndarray]:
     e = np.array([w[0] for w in windows])
     t = np.array([w[1] for w in windows])
     actions = np.stack([episodes["actions"][e, t + k] for k in range(LIFT_STEPS)], 1)
-    ours = np.asarray(
-        _open_loop(env, LIFT_STEPS)(_obs_at(episodes, e, t), actions.astype(np.float32))
-    )[:, :, 5]
+    ours = open_loop(env, _obs_at(episodes, e, t), actions)["observation"][:, :, 5]
     real = np.stack([episodes["observation"][e, t + 1 + k, 5] for k in range(LIFT_STEPS)], 1)
     return {
         "max_err": np.abs(ours - real).max(axis=1),

@@ -21,11 +21,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from envs import reference, scripted
+from envs import parity, reference, scripted
 
 TASKS = ("reach", "push", "pick_and_place")
 N_SCRIPTED = 100  # batch of the scripted-controller program
-N_REPLAY = 16  # batch of the open-loop replay program
+N_REPLAY = parity.SIM_BATCH  # episodes of the open-loop replays (one simulator batch)
 
 
 @functools.cache
@@ -52,14 +52,6 @@ def programs(task: str) -> dict:
         _, (obs, success, nans) = jax.lax.scan(body, state, None, length=env.episode_length)
         return obs, success, nans
 
-    def replay(state, actions):
-        def body(s, a):
-            s = env.step(s, a)
-            return s, (s.obs, s.reward, s.info["is_success"], s.metrics["nan_resets"])
-
-        _, out = jax.lax.scan(body, state, actions)
-        return out
-
     if env.config.has_object:
         reset_to = jax.vmap(env.reset_to)
     else:
@@ -68,9 +60,12 @@ def programs(task: str) -> dict:
         "reset": jax.jit(jax.vmap(env.reset)),
         "reset_to": jax.jit(reset_to),
         "scripted": jax.jit(jax.vmap(scripted_episode)),
-        "replay": jax.jit(jax.vmap(replay)),
+        # open loop and one step from logged states: envs.parity's one program per task
+        "replay": functools.partial(parity.replay, env),
         "step": jax.jit(env.step),
-        "one_step": jax.jit(jax.vmap(lambda obs, a: env.step(env.state_from_obs(obs), a).obs)),
+        "one_step": lambda obs, a: {
+            k: v[:, 0] for k, v in parity.open_loop(env, obs, np.asarray(a)[:, None]).items()
+        },
         "from_obs": jax.jit(jax.vmap(env.state_from_obs)),
     }
 

@@ -178,6 +178,26 @@ def test_open_loop_gripper_trajectory_stays_close(task, replay_episodes):
     assert err.max() <= OPEN_LOOP_MAX, err.max(axis=1)
 
 
+def test_packed_open_loop_windows_equal_each_window_stepped_alone():
+    """parity.open_loop packs several windows into each simulator episode (re-seeded at
+    each window's start, a short last batch padded): every window must come out as if
+    stepped alone from its own logged state, here with plain jitted env.step calls."""
+    import jax
+
+    env, horizon, n = env_for("reach"), 5, 23  # 10 windows per episode: 3 episodes, padded
+    start = programs("reach")["reset"](keys(n, seed=5)).obs
+    obs = {k: np.asarray(v) for k, v in start.items()}
+    actions = np.asarray(jax.random.uniform(jax.random.PRNGKey(6), (n, horizon, 4), minval=-1))
+    packed = parity.open_loop(env, obs, actions)["observation"]
+    from_obs, step = jax.jit(env.state_from_obs), programs("reach")["step"]
+    for i in range(n):
+        s = from_obs({k: v[i] for k, v in obs.items()})
+        for h in range(horizon):
+            s = step(s, actions[i, h])
+            np.testing.assert_allclose(packed[i, h], np.asarray(s.obs["observation"]), atol=1e-5)
+    assert np.abs(packed[:, -1, :3] - obs["observation"][:, :3]).max() > 0.02  # it moved
+
+
 def test_state_from_obs_inverts_the_observation(task, replay_episodes):
     episodes = replay_episodes(task)
     obs = {
