@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs import reference
+from envs import reference, scripted
 
 MOVED = 1e-3  # m: a step "moves the block" if FetchX-v4's block moved more than this
 LIFT_START = 0.005  # m above its resting height: the block has left the table
@@ -57,9 +57,10 @@ def noisy_scripted_episodes(
 
 # Every replay of our env in the tests and here is one compiled program per task (MJX
 # programs take 10-20 s each to compile): SIM_BATCH episodes of SIM_STEPS steps, each
-# step optionally re-seeded from a logged observation first. Open loop from a state is
-# no re-seeding; one step or `horizon` steps ahead from logged states pack several
-# windows into each episode, re-seeded at each window's start.
+# step optionally re-seeded from a logged observation first, its action either given or
+# the task's scripted controller's (closed loop). Open loop from a state is no
+# re-seeding; one step or `horizon` steps ahead from logged states pack several windows
+# into each episode, re-seeded at each window's start.
 SIM_BATCH, SIM_STEPS = 16, 50
 
 
@@ -70,16 +71,18 @@ def _as_stepped(state):
 
 @functools.cache
 def simulator(env):
-    """jit(vmap): (states, seed_obs, reseed, actions) -> per step (obs, reward,
-    is_success, nan_resets). Where `reseed[b, t]`, step t starts from
-    `state_from_obs(seed_obs[b, t])` instead of where episode b had got to."""
+    """jit(vmap): (states, seed_obs, reseed, actions, closed_loop) -> per step (obs,
+    reward, is_success, nan_resets). Where `reseed[b, t]`, step t starts from
+    `state_from_obs(seed_obs[b, t])` instead of where episode b had got to; episodes
+    with `closed_loop[b]` take the task's scripted controller's actions."""
+    controller = scripted.CONTROLLERS[env.config.scene]
 
-    def episode(state, seed_obs, reseed, actions):
+    def episode(state, seed_obs, reseed, actions, closed_loop):
         def body(s, x):
             obs, fresh, action = x
             seeded = _as_stepped(env.state_from_obs(obs))
             s = jax.tree.map(lambda a, b: jnp.where(fresh, a, b), seeded, s)
-            s = env.step(s, action)
+            s = env.step(s, jnp.where(closed_loop, controller(s.obs), action))
             return s, (s.obs, s.reward, s.info["is_success"], s.metrics["nan_resets"])
 
         return jax.lax.scan(body, _as_stepped(state), (seed_obs, reseed, actions))[1]
@@ -93,7 +96,9 @@ def _start_states(env):
     return jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), SIM_BATCH))
 
 
-def _simulate(env, states, seed_obs: dict, reseed: np.ndarray, actions: np.ndarray):
+def _simulate(
+    env, states, seed_obs: dict, reseed: np.ndarray, actions: np.ndarray, closed_loop=False
+):
     """`simulator(env)` over any number of episodes (rows), SIM_BATCH at a time; a short
     last batch is filled with copies of its first row. Returns numpy arrays."""
     n = reseed.shape[0]
@@ -106,6 +111,7 @@ def _simulate(env, states, seed_obs: dict, reseed: np.ndarray, actions: np.ndarr
             {k: v[rows] for k, v in seed_obs.items()},
             reseed[rows],
             actions[rows],
+            np.full(SIM_BATCH, closed_loop),
         )
         keep = min(SIM_BATCH, n - lo)
         outs.append(jax.tree.map(lambda x, k=keep: np.asarray(x)[:k], out))
@@ -119,9 +125,22 @@ def replay(env, states, actions: np.ndarray):
     n, t = actions.shape[:2]
     padded = np.zeros((n, SIM_STEPS, actions.shape[2]), np.float32)
     padded[:, :t] = actions
-    obs = jax.tree.map(lambda x: np.zeros((n, SIM_STEPS, *x.shape[1:]), np.float32), states.obs)
-    out = _simulate(env, states, obs, np.zeros((n, SIM_STEPS), bool), padded)
+    out = _simulate(env, states, _no_seeds(states, n), np.zeros((n, SIM_STEPS), bool), padded)
     return jax.tree.map(lambda x: x[:, :t], out)
+
+
+def scripted_rollout(env, states):
+    """SIM_STEPS steps of the task's scripted controller from batched `states`: per step
+    (obs, reward, is_success, nan_resets), each [n, SIM_STEPS, ...]."""
+    n = jax.tree.leaves(states)[0].shape[0]
+    actions = np.zeros((n, SIM_STEPS, env.action_size), np.float32)
+    seeds, reseed = _no_seeds(states, n), np.zeros((n, SIM_STEPS), bool)
+    return _simulate(env, states, seeds, reseed, actions, closed_loop=True)
+
+
+def _no_seeds(states, n: int) -> dict[str, np.ndarray]:
+    """Placeholder observations for episodes that are never re-seeded."""
+    return jax.tree.map(lambda x: np.zeros((n, SIM_STEPS, *x.shape[1:]), np.float32), states.obs)
 
 
 def open_loop(env, obs: dict[str, np.ndarray], actions: np.ndarray) -> dict[str, np.ndarray]:

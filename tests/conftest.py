@@ -21,10 +21,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from envs import parity, reference, scripted
+from envs import parity, reference
 
 TASKS = ("reach", "push", "pick_and_place")
-N_SCRIPTED = 100  # batch of the scripted-controller program
+N_SCRIPTED = 100  # episodes of the scripted-controller rollouts
 N_REPLAY = parity.SIM_BATCH  # episodes of the open-loop replays (one simulator batch)
 
 
@@ -42,16 +42,6 @@ def stock_for(task: str):
 def programs(task: str) -> dict:
     """Jitted, vmapped programs for one task."""
     env = env_for(task)
-    controller = scripted.CONTROLLERS[task]
-
-    def scripted_episode(state):
-        def body(s, _):
-            s = env.step(s, controller(s.obs))
-            return s, (s.obs, s.info["is_success"], s.metrics["nan_resets"])
-
-        _, (obs, success, nans) = jax.lax.scan(body, state, None, length=env.episode_length)
-        return obs, success, nans
-
     if env.config.has_object:
         reset_to = jax.vmap(env.reset_to)
     else:
@@ -59,8 +49,9 @@ def programs(task: str) -> dict:
     return {
         "reset": jax.jit(jax.vmap(env.reset)),
         "reset_to": jax.jit(reset_to),
-        "scripted": jax.jit(jax.vmap(scripted_episode)),
-        # open loop and one step from logged states: envs.parity's one program per task
+        # envs.parity's one simulator program per task: the scripted controller closed
+        # loop ((obs, is_success, nan_resets) per step), open loop, one step from logged obs
+        "scripted": lambda states: _without_reward(parity.scripted_rollout(env, states)),
         "replay": functools.partial(parity.replay, env),
         "step": jax.jit(env.step),
         "one_step": lambda obs, a: {
@@ -68,6 +59,11 @@ def programs(task: str) -> dict:
         },
         "from_obs": jax.jit(jax.vmap(env.state_from_obs)),
     }
+
+
+def _without_reward(out: tuple) -> tuple:
+    obs, _, success, nans = out
+    return obs, success, nans
 
 
 def keys(n: int, seed: int = 0) -> jax.Array:
