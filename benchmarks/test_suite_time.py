@@ -55,11 +55,14 @@ def run_suite(env: dict[str, str], workers: list[str]) -> dict:
         )
     }
     slowest = re.findall(r"^(\d+\.\d+)s (call|setup|teardown)\s+(\S+)", text, re.M)
+    # pytest's short summary (-ra): which tests failed or errored, and why, in one line each
+    failures = re.findall(r"^(?:FAILED|ERROR) (.+)$", text, re.M)
     return {
         "wall_s": wall,
         "returncode": proc.returncode,
         **counts,
         "slowest": [{"s": float(s), "when": w, "test": t} for s, w, t in slowest],
+        "failures": failures,
         "summary": text.splitlines()[-1],
     }
 
@@ -75,6 +78,7 @@ def save(argv, out: str, cache: str, row: dict, workers: list[str], name: str) -
         "| seconds | phase | test |",
         "|---:|---|---|",
         *[f"| {t['s']} | {t['when']} | {t['test']} |" for t in row["slowest"]],
+        *(["", "failed:", *row["failures"]] if row["failures"] else []),
     ]
     report.save(
         "test_suite_time.py",

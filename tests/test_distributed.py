@@ -137,10 +137,10 @@ def test_every_process_reads_the_programs_process_0_cached(tmp_path):
     (sicm_jax/cache_keys.py). Second start: both processes find the program."""
     cache = str(tmp_path / "xla")
     first = _cache_run(cache)
-    assert [r["hits"] for r in first] == [0, 0]
+    assert [r["hits"] for r in first] == [0, 0], first
     second = _cache_run(cache)
     assert all(r["hits"] >= 1 for r in second), second
-    assert len({r["total"] for r in first + second}) == 1  # one result everywhere
+    assert len({r["total"] for r in first + second}) == 1, (first, second)  # one result
 
 
 def test_a_process_independent_key_drops_only_the_device_entries():
