@@ -10,7 +10,9 @@ compare the block:
 - grasp and lift (PickAndPlace): the block's height track over each lift, replayed open
   loop from the state just before the block leaves the table.
 
-Used by `tests/test_parity.py` (bounds) and `benchmarks/env_parity.py` (the numbers).
+Used by `tests/test_parity.py` (bounds) and `benchmarks/env_parity.py` (the numbers);
+its `simulator` (one compiled program per task) runs every replay of our env in the
+tests (`tests/conftest.py`).
 """
 
 from __future__ import annotations
