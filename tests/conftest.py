@@ -111,7 +111,13 @@ def _reach_run(out: str):
 
     workers = 2 if len(jax.devices()) >= 2 else 1
     config = preset(
-        "ddpg_her", env="reach", schedule="small", epochs=5, buffer_size=100_000, n_workers=workers
+        "ddpg_her_per_sicm",
+        env="reach",
+        schedule="small",
+        epochs=4,
+        seeds=2,
+        buffer_size=100_000,
+        n_workers=workers,
     )
     calls = []
     result = run(
@@ -126,9 +132,10 @@ def _reach_run(out: str):
 
 @pytest.fixture(scope="session")
 def reach_run(tmp_path_factory):
-    """One CLI-equivalent DDPG+HER run on Reach (400 episodes, 2 device workers when the
-    host has them), with TensorBoard events and a progress_fn recording its calls,
-    shared by the learning, logging, export and deployment tests: (result, out, calls)."""
+    """One CLI-equivalent DDPG+HER+PER+S-ICM run on Reach (2 seeds vmapped, 320 episodes
+    each, 2 device workers when the host has them), with TensorBoard events and a
+    progress_fn recording its calls, shared by the learning, logging, export and
+    deployment tests: (result, out, calls)."""
     return once_per_session(tmp_path_factory, "reach_run", _reach_run)
 
 

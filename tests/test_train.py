@@ -1,10 +1,12 @@
-"""Learning on MJX FetchReach (CI-sized) and the seeds-vmapped program.
+"""The whole run as one program (purejaxrl's `make_train(config) -> train(key)`), seeds
+vmapped: independent of each other, computing what a run of one seed alone computes,
+with its test rounds where test_every puts them, and the learning runs' shared fixture.
 
-DDPG+HER solves FetchReach in a few hundred episodes in the original code; these runs
-use 3 epochs x 80 episodes (the 'small' schedule) and require >= 90% test success in
-one of the last epoch's two test rounds. Here (AMD EPYC) seeds 0, 1 and 7 (and 1 alone) test at
-70-100% in epoch 2 and 95-100% in epoch 3 (PER + S-ICM); a policy that stays put
-succeeds in about 2% of episodes (a 5 cm ball in Reach's 30 cm goal cube)."""
+The whole-run programs here are CI-sized (Reach, the ci schedule cut to 4 cycles:
+2 epochs of 16 episodes), enough for what they assert. Learning is asserted on the
+runner's programs, which run the same `Trainer` parts (cycles, test, end_epoch) in
+chunks instead of one scan: conftest's `reach_run` (DDPG+HER+PER+S-ICM, 2 seeds on 2
+device workers) here, TD3+HER and SAC+HER in tests/test_learners.py."""
 
 from __future__ import annotations
 
@@ -18,18 +20,20 @@ import pytest
 
 from sicm_jax import make_train, preset
 
-EPOCHS = 3  # x 80 episodes = 240 episodes
-ROUNDS = 2  # test rounds per epoch (test_every=5 of the 10 cycles)
+EPOCHS = 2  # x 16 episodes
+CYCLES, ENVS, TEST_EVERY = 4, 4, 2  # two test rounds per epoch
+ROUNDS = CYCLES // TEST_EVERY
 
 
 def _config(method: str, **kw):
     return preset(
         method,
         env="reach",
-        schedule="small",
+        schedule="ci",
         epochs=EPOCHS,
-        test_every=5,
-        buffer_size=100_000,
+        n_cycles=CYCLES,
+        test_every=TEST_EVERY,
+        buffer_size=20_000,
         **kw,
     )
 
@@ -53,20 +57,20 @@ def _run_alone(key: int):
     return jax.tree.map(np.asarray, metrics)
 
 
-@pytest.mark.heavy(seconds=60)
-def test_seeds_vmapped_her_per_sicm_solves_reach():
+@pytest.mark.heavy(seconds=40)
+def test_the_vmapped_whole_run_reports_every_seed_and_epoch():
     m = _vmapped_run((0, 1))
     assert m["test_success"].shape == (2, EPOCHS)  # [seed, epoch]
-    # >= 90% in one of the last epoch's two test rounds (at 200 and 240 episodes)
-    assert np.all(m["round_test_success"][:, -1].max(-1) >= 0.9), m["round_test_success"]
-    assert np.all(m["episodes"][:, -1] == EPOCHS * 80)
+    assert np.all(m["episodes"][:, -1] == EPOCHS * CYCLES * ENVS)
     assert m["nan_updates"].sum() == 0 and m["env_nan_resets"].sum() == 0
     assert m["test_nan_resets"].sum() == 0
     assert np.all(m["intrinsic_reward"] > 0) and np.all(m["intrinsic_reward"] <= 0.05 + 1e-6)
     assert np.all(np.abs(m["her_fraction"] - 0.8) < 0.02)
+    # training moves the networks: the critic's loss and its Q estimates change
+    assert not np.allclose(m["q_mean"][:, 0], m["q_mean"][:, -1])
 
 
-@pytest.mark.heavy(seconds=80)
+@pytest.mark.heavy(seconds=40)
 def test_vmapped_seeds_are_independent_and_match_separate_runs():
     both, other = _vmapped_run((0, 1)), _vmapped_run((7, 1))
     # Changing seed 0 leaves seed 1's run bit-for-bit unchanged: nothing mixes seeds.
@@ -75,30 +79,41 @@ def test_vmapped_seeds_are_independent_and_match_separate_runs():
     assert not np.array_equal(both["critic_loss"][0], other["critic_loss"][0])
     # A separate run of seed 1 computes the same thing; batched and unbatched matmuls
     # round differently (~1e-7), a difference that training amplifies like any chaotic
-    # system: over the first epoch's 400 updates the averages agree to a few percent,
-    # and both runs solve the task.
+    # system: over the first epoch's 40 updates the averages agree to a few percent.
     alone = _run_alone(1)
     for k in ("critic_loss", "actor_loss", "q_mean", "forward_loss", "extrinsic_reward"):
         np.testing.assert_allclose(alone[k][0], both[k][1][0], rtol=0.05, err_msg=k)
-    assert alone["round_test_success"][-1].max() >= 0.9, alone["round_test_success"]
 
 
 def test_a_test_round_every_test_every_cycles():
-    """test_every=5 of 10 cycles: two rounds per epoch, after 40 and 80 of its training
+    """test_every=2 of 4 cycles: two rounds per epoch, after 8 and 16 of its training
     episodes; the epoch reports the last one."""
     m = _run_alone(1)
-    want = [[80 * e + 40, 80 * e + 80] for e in range(EPOCHS)]
+    per_epoch = CYCLES * ENVS
+    want = [[per_epoch * e + per_epoch // 2, per_epoch * (e + 1)] for e in range(EPOCHS)]
     np.testing.assert_array_equal(m["round_episodes"], want)
     np.testing.assert_array_equal(m["round_test_success"][:, -1], m["test_success"])
     assert m["round_test_success"].shape == (EPOCHS, ROUNDS)
     assert int(m["test_nan_resets"].sum()) == 0
 
 
-@pytest.mark.heavy(seconds=54)
-def test_her_solves_reach_on_two_device_workers(reach_run):
+@pytest.mark.heavy(seconds=100)
+def test_her_per_sicm_solves_reach_with_seeds_on_two_device_workers(reach_run):
+    """DDPG+HER+PER+S-ICM, the paper's method with everything on, learns Reach in 320
+    episodes (a policy that stays put succeeds in about 2%: a 5 cm ball in Reach's
+    30 cm goal cube). Here (AMD EPYC) seeds 0 and 1 test at 75/75, 85/100, 95/100 and
+    95/85% after epochs 1-4, seeds 2 and 3 at 55/60, 100/90, 100/100 and 90/100%; their
+    exported policies succeed in 94-98% of 50 FetchReach-v4 episodes."""
     result, out, _ = reach_run
-    success = [r["test_success_mean"] for r in result.history]
+    rows = result.history
+    success = [r["test_success_mean"] for r in rows]
     assert len(success) == result.config.epochs and max(success[-2:]) >= 0.9, success
+    assert all(max(r["test_success"][k] for r in rows[-2:]) >= 0.85 for k in range(2)), success
+    for key in ("nan_updates", "env_nan_resets", "test_nan_resets"):
+        assert all(sum(r[key]) == 0 for r in rows), key
+    bonus = np.array([r["intrinsic_reward"] for r in rows])
+    assert np.all(bonus > 0) and np.all(bonus <= 0.05 + 1e-6)  # eta-scaled, clipped S-ICM
+    assert np.all(np.abs(np.array([r["her_fraction"] for r in rows]) - 0.8) < 0.02)
     if result.config.n_workers > 1:  # parameters stayed identical on both devices
         from sicm_jax.runner import load_state
 
