@@ -37,10 +37,12 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def run_suite(env: dict[str, str], workers: list[str]) -> dict:
-    """One `python -m pytest -q` in a fresh process: wall time, counts, slowest tests."""
+    """One `python -m pytest -q` in a fresh process: wall time, counts, the slowest
+    tests, and each test file's seconds (its tests' setup, call and teardown summed:
+    `--durations=0` reports them all)."""
     t0 = time.time()
     proc = subprocess.run(
-        [sys.executable, "-m", "pytest", "-q", "--durations=25", *workers],
+        [sys.executable, "-m", "pytest", "-q", "--durations=0", *workers],
         cwd=ROOT,
         env=env,
         capture_output=True,
@@ -54,14 +56,18 @@ def run_suite(env: dict[str, str], workers: list[str]) -> dict:
             r"(\d+) (passed|failed|skipped|errors?|deselected)", text.splitlines()[-1]
         )
     }
-    slowest = re.findall(r"^(\d+\.\d+)s (call|setup|teardown)\s+(\S+)", text, re.M)
+    durations = re.findall(r"^(\d+\.\d+)s (call|setup|teardown)\s+(\S+)", text, re.M)
+    files: dict[str, float] = {}
+    for s, _, test in durations:
+        files[test.split("::")[0]] = files.get(test.split("::")[0], 0.0) + float(s)
     # pytest's short summary (-ra): which tests failed or errored, and why, in one line each
     failures = re.findall(r"^(?:FAILED|ERROR) (.+)$", text, re.M)
     return {
         "wall_s": wall,
         "returncode": proc.returncode,
         **counts,
-        "slowest": [{"s": float(s), "when": w, "test": t} for s, w, t in slowest],
+        "slowest": [{"s": float(s), "when": w, "test": t} for s, w, t in durations[:25]],
+        "files": dict(sorted(files.items(), key=lambda kv: -kv[1])),
         "failures": failures,
         "summary": text.splitlines()[-1],
     }
@@ -78,6 +84,10 @@ def save(argv, out: str, cache: str, row: dict, workers: list[str], name: str) -
         "| seconds | phase | test |",
         "|---:|---|---|",
         *[f"| {t['s']} | {t['when']} | {t['test']} |" for t in row["slowest"]],
+        "",
+        "| seconds (a worker's: setup + call + teardown of its tests) | file |",
+        "|---:|---|",
+        *[f"| {s:.1f} | {f} |" for f, s in row["files"].items()],
         *(["", "failed:", *row["failures"]] if row["failures"] else []),
     ]
     report.save(
