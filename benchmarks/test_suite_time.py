@@ -36,19 +36,52 @@ from sicm_jax import cli
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
+def worker_timeline(path: str, t0: float) -> dict:
+    """Per pytest-xdist worker (tests/conftest.py writes the lines): seconds from the
+    suite's start to its first test and past its last, the seconds its tests ran, and
+    its files in the order it ran them, each with its start and seconds. A worker that
+    ends long before the last shows a schedule that could be balanced better."""
+    if not os.path.exists(path):
+        return {}
+    spans: dict[str, dict] = {}
+    starts: dict[tuple[str, str], float] = {}
+    with open(path) as f:
+        for line in f:
+            worker, event, when, test = line.split(maxsplit=3)
+            test, when = test.strip(), float(when) - t0
+            if event == "start":
+                starts[worker, test] = when
+                continue
+            began = starts.pop((worker, test), when)
+            w = spans.setdefault(worker, {"first_s": began, "last_s": when, "tests_s": 0.0})
+            w["first_s"], w["last_s"] = min(w["first_s"], began), max(w["last_s"], when)
+            w["tests_s"] += when - began
+            files = w.setdefault("files", {})
+            name = test.split("::")[0]
+            entry = files.setdefault(name, {"start_s": round(began, 1), "s": 0.0})
+            entry["s"] = round(entry["s"] + when - began, 1)
+    for w in spans.values():
+        for k in ("first_s", "last_s", "tests_s"):
+            w[k] = round(w[k], 1)
+    return dict(sorted(spans.items()))
+
+
 def run_suite(env: dict[str, str], workers: list[str]) -> dict:
     """One `python -m pytest -q` in a fresh process: wall time, counts, the slowest
     tests, and each test file's seconds (its tests' setup, call and teardown summed:
     `--durations=0` reports them all)."""
+    timeline = tempfile.NamedTemporaryFile(suffix=".timeline", delete=False).name
     t0 = time.time()
     proc = subprocess.run(
         [sys.executable, "-m", "pytest", "-q", "--durations=0", *workers],
         cwd=ROOT,
-        env=env,
+        env={**env, "SICM_TEST_TIMELINE": timeline},
         capture_output=True,
         text=True,
     )
     wall = time.time() - t0
+    spans = worker_timeline(timeline, t0)
+    os.unlink(timeline)
     text = proc.stdout + proc.stderr
     counts = {
         k: int(n)
@@ -68,6 +101,7 @@ def run_suite(env: dict[str, str], workers: list[str]) -> dict:
         **counts,
         "slowest": [{"s": float(s), "when": w, "test": t} for s, w, t in durations[:25]],
         "files": dict(sorted(files.items(), key=lambda kv: -kv[1])),
+        "workers": spans,
         "failures": failures,
         "summary": text.splitlines()[-1],
     }
@@ -88,6 +122,13 @@ def save(argv, out: str, cache: str, row: dict, workers: list[str], name: str) -
         "| seconds (a worker's: setup + call + teardown of its tests) | file |",
         "|---:|---|",
         *[f"| {s:.1f} | {f} |" for f, s in row["files"].items()],
+        "",
+        "| worker | first test starts (s) | last test ends (s) | its tests' seconds |",
+        "|---|---:|---:|---:|",
+        *[
+            f"| {w} | {v['first_s']} | {v['last_s']} | {v['tests_s']} |"
+            for w, v in row["workers"].items()
+        ],
         *(["", "failed:", *row["failures"]] if row["failures"] else []),
     ]
     report.save(

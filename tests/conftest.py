@@ -15,6 +15,7 @@ import fcntl
 import functools
 import os
 import pickle
+import time
 
 import jax
 import jax.numpy as jnp
@@ -154,6 +155,27 @@ def uninterrupted(tmp_path_factory):
 
 
 # ------------------------------------------------------------- pytest-xdist workers
+TIMELINE = os.environ.get("SICM_TEST_TIMELINE")  # benchmarks/test_suite_time.py sets it
+
+
+def _timeline(event: str, nodeid: str) -> None:
+    """One line per test start and finish: worker, event, time, test (for the suite's
+    timing script, which shows how busy each worker was and when each file ran)."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
+    with open(TIMELINE, "a") as f:
+        f.write(f"{worker} {event} {time.time():.3f} {nodeid}\n")
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    """Runs where the test runs (the worker), around its setup, call and teardown."""
+    if TIMELINE:
+        _timeline("start", item.nodeid)
+    yield
+    if TIMELINE:
+        _timeline("end", item.nodeid)
+
+
 def pytest_xdist_auto_num_workers(config) -> int:
     """`-n auto` (pyproject's addopts): one worker per core, at most 4 (each holds its
     own compiled programs, a few GB)."""

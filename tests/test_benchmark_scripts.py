@@ -149,3 +149,40 @@ def test_table1_and_the_figures_run_a_shared_run_with_one_config(script, tmp_pat
     assert (stopped.stop_at_success, stopped.stop_patience) == (1.0, 2)
     assert unstopped.stop_at_success is None
     assert (stopped.epochs, stopped.test_every, stopped.seeds) == (25, 10, 5)
+
+
+def test_suite_timeline_gives_each_workers_span_busy_time_and_files_in_order(tmp_path):
+    """What tests/conftest.py writes (a start and an end line per test) summed per
+    worker and file, against spans worked out by hand; interleaved workers, times
+    relative to the suite's start."""
+    lines = [
+        "gw0 start 100.0 tests/a.py::t1",
+        "gw1 start 100.5 tests/c.py::t1",
+        "gw0 end 102.0 tests/a.py::t1",
+        "gw0 start 102.5 tests/a.py::t2",
+        "gw0 end 103.0 tests/a.py::t2",
+        "gw0 start 104.0 tests/b.py::t1",
+        "gw1 end 110.5 tests/c.py::t1",
+        "gw0 end 107.0 tests/b.py::t1",
+    ]
+    path = tmp_path / "timeline"
+    path.write_text("\n".join(lines) + "\n")
+    spans = load("test_suite_time.py").worker_timeline(str(path), t0=99.0)
+    assert spans == {
+        "gw0": {
+            "first_s": 1.0,
+            "last_s": 8.0,
+            "tests_s": 5.5,  # 2 + 0.5 + 3: the gaps between tests are not counted
+            "files": {
+                "tests/a.py": {"start_s": 1.0, "s": 2.5},
+                "tests/b.py": {"start_s": 5.0, "s": 3.0},
+            },
+        },
+        "gw1": {
+            "first_s": 1.5,
+            "last_s": 11.5,
+            "tests_s": 10.0,
+            "files": {"tests/c.py": {"start_s": 1.5, "s": 10.0}},
+        },
+    }
+    assert load("test_suite_time.py").worker_timeline(str(tmp_path / "absent"), 0.0) == {}
