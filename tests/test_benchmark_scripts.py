@@ -9,6 +9,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 from bench_scripts import BENCHMARKS, ROOT, load
 
@@ -186,3 +187,25 @@ def test_suite_timeline_gives_each_workers_span_busy_time_and_files_in_order(tmp
         },
     }
     assert load("test_suite_time.py").worker_timeline(str(tmp_path / "absent"), 0.0) == {}
+
+
+def test_failure_modes_sorts_hand_made_block_paths():
+    """One made-up failed episode per mode (5 cm threshold, block resting at z 0.425,
+    goal 20 cm away along x), and the order of the rules: a block that fell after
+    passing through the goal is 'fell'."""
+    mode = load("failure_modes.py").failure_mode
+    goal = np.array([1.5, 0.75, 0.425])
+    rest = np.array([1.3, 0.75, 0.425])
+
+    def path(*xs, z=0.425):
+        return np.array([[x, 0.75, z] for x in xs])
+
+    assert mode(np.array([rest] * 51), goal) == "untouched"
+    assert mode(path(1.3, 1.35, 1.4, 1.42), goal) == "short"  # 8 cm short at the end
+    assert mode(path(1.3, 1.25, 1.2), goal) == "far"  # pushed away
+    assert mode(path(1.3, 1.4, 1.48, 1.6), goal) == "reached_then_left"  # 2 cm, then past
+    fell = path(1.3, 1.4, 1.48, 1.6)
+    fell[-1, 2] = 0.02
+    assert mode(fell, goal) == "fell"
+    # the reset's own position counts for neither 'reached' nor 'moved'
+    assert mode(np.array([goal] + [rest] * 3), goal) == "far"

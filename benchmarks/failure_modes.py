@@ -1,0 +1,151 @@
+"""How exported Push / PickAndPlace policies fail: each failed episode of Gymnasium-
+Robotics' own FetchX-v4 (native MuJoCo, the env the paper trained in) sorted into one
+failure mode, and success by the block's initial distance from the goal. What a test
+success rate alone does not say: whether the misses are out of time, knocked off the
+table, never touched, or passed through the goal and left it.
+
+Episode i is reset with seed `seed + i`, as `benchmarks/transfer.py` and
+`python -m sicm_jax.deploy` do, so the episodes are the same for every policy.
+
+    python benchmarks/failure_modes.py results/v2/runs/push/ddpg_her_sicm/policy_seed{0,1,2,3,4} \
+        [--episodes 200] [--out benchmarks/results/failure_modes.json]
+"""
+
+from __future__ import annotations
+
+import _checkout  # noqa: F401  (this checkout's code, not an installed copy)
+
+# isort: split
+
+import argparse
+import sys
+
+import numpy as np
+import report
+
+import envs
+from envs.reference import make_gym
+from sicm_jax import cli
+from sicm_jax.deploy import Policy, PolicyFormatError
+
+# The tasks' success distance (reference.md: 5 cm between block and goal).
+THRESHOLD = 0.05
+MOVED = 0.005  # a block displaced by more than this has been touched
+FELL = 0.05  # ... and one this far below its resting height has left the table
+MODES = ("fell", "untouched", "reached_then_left", "short", "far")
+DISTANCE_BINS = (0.0, 0.1, 0.2, 0.3, 1.0)  # the block's initial xy distance to the goal (m)
+
+
+def failure_mode(block: np.ndarray, goal: np.ndarray, threshold: float = THRESHOLD) -> str:
+    """One failed episode's mode, from its block positions [steps + 1, 3] (the reset's
+    first) and its goal [3]: off the table; never moved; within the threshold at some
+    step but not at the end; ended within twice the threshold (out of time); or ended
+    farther (pushed the wrong way)."""
+    distance = np.linalg.norm(block - goal, axis=-1)
+    if block[-1, 2] < block[0, 2] - FELL:
+        return "fell"
+    if np.max(np.linalg.norm(block[:, :2] - block[0, :2], axis=-1)) <= MOVED:
+        return "untouched"
+    if np.any(distance[1:] < threshold):
+        return "reached_then_left"
+    return "short" if distance[-1] < 2 * threshold else "far"
+
+
+def rollout(policy: Policy, env, seed: int) -> dict:
+    """One closed-loop episode: success, the block's path, the goal."""
+    obs, _ = env.reset(seed=seed)
+    blocks = [obs["observation"][3:6].copy()]
+    goal = obs["desired_goal"].copy()
+    info = {}
+    for _ in range(env.spec.max_episode_steps):
+        action = policy(
+            obs["observation"].astype(np.float32), obs["desired_goal"].astype(np.float32)
+        )
+        obs, _, _, _, info = env.step(action)
+        blocks.append(obs["observation"][3:6].copy())
+    return {"success": bool(info["is_success"]), "block": np.array(blocks), "goal": goal}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = cli.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("policies", nargs="+", help="exported policy paths (.npz/.json or stem)")
+    p.add_argument("--episodes", type=int, default=200)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="benchmarks/results/failure_modes.json")
+    args = p.parse_args(argv)
+    if args.episodes < 1:
+        p.error("--episodes must be >= 1")
+    rows = []
+    for path in args.policies:
+        try:
+            policy = Policy.load(path)
+        except (FileNotFoundError, PolicyFormatError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        task = envs.canonical_name(policy.env)
+        if task == "reach":
+            print(f"error: {path} is a Reach policy: there is no block to follow", file=sys.stderr)
+            return 2
+        env = make_gym(envs.gym_id(task))
+        episodes = [rollout(policy, env, args.seed + i) for i in range(args.episodes)]
+        env.close()
+        modes = {m: 0 for m in MODES}
+        failed = []
+        for i, e in enumerate(episodes):
+            if not e["success"]:
+                mode = failure_mode(e["block"], e["goal"])
+                modes[mode] += 1
+                final = float(np.linalg.norm(e["block"][-1] - e["goal"]))
+                failed.append({"episode": args.seed + i, "mode": mode, "final_distance": final})
+        start = np.array([np.linalg.norm(e["block"][0, :2] - e["goal"][:2]) for e in episodes])
+        success = np.array([e["success"] for e in episodes], np.float64)
+        bins = []
+        for lo, hi in zip(DISTANCE_BINS[:-1], DISTANCE_BINS[1:]):
+            inside = (start >= lo) & (start < hi)
+            if inside.any():
+                bins.append(
+                    {
+                        "from_m": lo,
+                        "to_m": hi,
+                        "episodes": int(inside.sum()),
+                        "success": float(success[inside].mean()),
+                    }
+                )
+        rows.append(
+            {
+                "policy": path,
+                "env": envs.gym_id(task),
+                "episodes": args.episodes,
+                "success": float(success.mean()),
+                "modes": modes,
+                "by_initial_distance": bins,
+                "failed": failed,
+            }
+        )
+    lines = [
+        f"| policy | env | episodes | success | {' | '.join(MODES)} |",
+        "|---|---|---:|---:|" + "---:|" * len(MODES),
+    ]
+    for r in rows:
+        counts = " | ".join(str(r["modes"][m]) for m in MODES)
+        lines.append(
+            f"| {r['policy']} | {r['env']} | {r['episodes']} | {r['success']:.3f} | {counts} |"
+        )
+    lines += ["", "success by the block's initial distance to the goal (all policies pooled)", ""]
+    pooled: dict[tuple, list] = {}
+    for r in rows:
+        for b in r["by_initial_distance"]:
+            pooled.setdefault((b["from_m"], b["to_m"]), []).append((b["episodes"], b["success"]))
+    lines += ["| initial distance (m) | episodes | success |", "|---|---:|---:|"]
+    for (lo, hi), parts in sorted(pooled.items()):
+        n = sum(k for k, _ in parts)
+        s = sum(k * v for k, v in parts) / n
+        lines.append(f"| {lo:.1f}-{hi:.1f} | {n} | {s:.3f} |")
+    report.save("failure_modes.py", argv, args.out, rows, lines)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
