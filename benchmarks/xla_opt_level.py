@@ -7,6 +7,11 @@ program is compiled, as on a fresh machine.
 
     python benchmarks/xla_opt_level.py            # the quickstart, then Push at the paper schedule
     python benchmarks/xla_opt_level.py --levels default 3 2 1 0 --configs quickstart
+    python benchmarks/xla_opt_level.py --levels default xla_llvm_disable_expensive_passes=true
+
+A variant that starts with `xla_` is a set of XLA flags (comma-separated, without their
+`--`) added at the default level instead of a level: the same measurement for other
+compile-time knobs.
 
 Why it matters: XLA's CPU compile time is mostly LLVM's, and the level sets LLVM's
 optimisation; the test suite and the quickstart are compile-bound, the paper runs are
@@ -83,10 +88,13 @@ def measure(args: list[str]) -> list[dict]:
 
 
 def in_fresh_process(args: list[str], level: str) -> list[dict]:
-    """`level` "default": the flag unset, as every run has it unless told otherwise."""
+    """`level` "default": the flag unset, as every run has it unless told otherwise;
+    "xla_flag=value[,xla_flag=value]": those flags at the default level."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_COMPILATION")}
     flags = [f for f in env.get("XLA_FLAGS", "").split() if not f.startswith(FLAG)]
-    if level != "default":
+    if level.startswith("xla_"):
+        flags += [f"--{f}" for f in level.split(",")]
+    elif level != "default":
         flags.append(f"{FLAG}={level}")
     env.update(
         XLA_FLAGS=" ".join(flags),
@@ -102,8 +110,13 @@ def in_fresh_process(args: list[str], level: str) -> list[dict]:
 
 
 def _level(text: str) -> str:
+    flags = text.split(",")
+    if all(f.startswith("xla_") and "=" in f for f in flags):
+        return text
     if text != "default" and text not in ("0", "1", "2", "3"):
-        raise argparse.ArgumentTypeError(f"a level is 0, 1, 2, 3 or default, got {text!r}")
+        raise argparse.ArgumentTypeError(
+            f"a level is 0, 1, 2, 3 or default, or XLA flags xla_...=value[,...], got {text!r}"
+        )
     return text
 
 
@@ -116,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
         nargs="+",
         type=_level,
         default=["default", "2", "1"],
-        help="0-3 or default (unset); the first is the reference",
+        help="0-3, default (unset) or xla_flag=value[,...]; the first is the reference",
     )
     p.add_argument("--configs", nargs="+", choices=sorted(CONFIGS), default=list(CONFIGS))
     p.add_argument("--out", default="benchmarks/results/xla_opt_level.json")
@@ -137,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
                 )
                 rows.append(r)
                 print(
-                    f"{name:10s} level {level:7s} {r['program']:11s} lower {r['lower_s']:5.1f} s  "
+                    f"{name:10s} {level:7s} {r['program']:11s} lower {r['lower_s']:5.1f} s  "
                     f"compile {r['compile_s']:5.1f} s  run {r['run_first_s']:6.2f} / "
                     f"{r['run_again_s']:6.2f} s  same results: {r['same_as_first']}",
                     flush=True,
