@@ -20,6 +20,7 @@ Layout of `out_dir`:
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -144,6 +145,27 @@ def count_compiled_chunk(bar: tqdm, n: int) -> None:
     bar.initial = bar.last_print_n = bar.n
     bar.start_t = bar.last_print_t = bar._time()
     bar.set_postfix_str("")
+
+
+@contextlib.contextmanager
+def uncounted(bar: tqdm):
+    """Time the bar leaves out of its rate and ETA: a program's first call in this
+    process (its compilation, tens of seconds cold; the test round's and the epoch
+    end's come after the first chunk), shown as "compiling" meanwhile; the bar's
+    elapsed time then counts the rest alone, as after the first chunk."""
+    if bar.disable:
+        yield
+        return
+    postfix = bar.postfix or ""
+    bar.set_postfix_str("compiling")
+    t = bar._time()
+    try:
+        yield
+    finally:
+        dt = bar._time() - t
+        bar.start_t += dt  # the rate: cycles over elapsed time without this interval
+        bar.last_print_t += dt  # ...and its smoothed form: over updates without it
+        bar.set_postfix_str(postfix)
 
 
 class _Interrupt:
@@ -432,6 +454,15 @@ def run(
     end_fn = trainer.program("end_epoch", jax.vmap(trainer.end_epoch))
     crash_after = int(os.environ.get(CRASH_ENV, "0"))
     chunks_done = 0
+    called: set[str] = set()  # programs called in this process (the first call compiles)
+
+    def compiling(name: str):
+        """Around a program's call: its first in this process is left out of the bar's
+        rate (the first chunk's is counted by count_compiled_chunk instead)."""
+        first = name not in called
+        called.add(name)
+        return uncounted(bar) if first and chunks_done else contextlib.nullcontext()
+
     skip = resume_at["chunks"] if resume_at else 0
     chunk_sizes = [n for chunks in plan for n in chunks]  # the epoch's chunks, in order
 
@@ -459,7 +490,8 @@ def run(
                     index += 1
                     if index <= skip:  # ran before the Ctrl-C this run resumes from
                         continue
-                    state, m = cycle_fns[n](state)
+                    with compiling(f"cycles_{n}"):
+                        state, m = cycle_fns[n](state)
                     if chunks_done == 0:  # programs loaded, the first cycle dispatched
                         milestones["first_cycle_start"] = time.time()
                     parts.append(m)
@@ -491,11 +523,13 @@ def run(
                         raise RunInterrupted(out_dir, epoch, done, config.n_cycles, signum)
                 if r < len(tests):  # this round's test ran before the Ctrl-C
                     continue
-                state, test = test_fn(state)
+                with compiling("test"):
+                    state, test = test_fn(state)
                 tests.append(test)
             cycles = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=1), *parts)
             tests = jax.tree.map(lambda *xs: jnp.stack(xs, axis=1), *tests)  # [seed, round]
-            state, metrics = end_fn(state, cycles, tests)
+            with compiling("end_epoch"):
+                state, metrics = end_fn(state, cycles, tests)
             metrics = jax.tree.map(np.asarray, metrics)
             row = epoch_row(metrics, wall0 + time.perf_counter() - t0, config.seeds)
             # env steps of this epoch's training episodes, all seeds, per second of wall time

@@ -323,6 +323,40 @@ def test_the_progress_bar_never_estimates_from_the_compile_time():
     assert rate > 15, frame  # from the compile too it would be under 10 / 1.05 s
 
 
+def test_a_later_programs_first_call_is_left_out_of_the_rate_too():
+    """The test round's and the epoch end's programs compile at their first call,
+    after the first chunk: the bar says "compiling" meanwhile, keeps its postfix, and
+    its rate and ETA stay those of the cycles (real sleeps: 5 cycles in ~0.05 s, a
+    compile of 1 s, 5 more cycles in ~0.05 s)."""
+    import io
+    import time
+
+    from tqdm.auto import tqdm
+
+    from sicm_jax.runner import count_compiled_chunk, uncounted
+
+    out = io.StringIO()
+    bar = tqdm(total=50, file=out, mininterval=0, unit="cycle")
+    count_compiled_chunk(bar, 5)
+    time.sleep(0.05)
+    bar.update(5)
+    bar.set_postfix_str("test_success=0.50")
+    with uncounted(bar):
+        assert "compiling" in out.getvalue().split("\r")[-1]
+        time.sleep(1.0)
+    time.sleep(0.05)
+    bar.update(5)
+    frame = out.getvalue().split("\r")[-1]
+    bar.close()
+    assert "15/50" in frame and "test_success=0.50" in frame and "compiling" not in frame
+    rate = float(frame.split("cycle/s")[0].rsplit(" ", 1)[-1])
+    assert rate > 15, frame  # counting the 1 s: 10 cycles / 1.1 s, under 10
+    eta = frame.split("<")[1].split(",")[0]  # "00:01"
+    assert eta in ("00:00", "00:01", "00:02"), frame  # 35 cycles left at > 15/s
+    with uncounted(tqdm(total=5, disable=True)):  # a quiet run's bar: nothing to do
+        pass
+
+
 def test_campaign_scripts_skip_a_refused_run_with_one_line(tmp_path, capsys):
     """benchmarks/table1.py and curves.py run many runs through run_or_report: a run
     whose out_dir holds another config is skipped with its reason, before any training
