@@ -17,16 +17,15 @@ import _checkout  # noqa: F401  (this checkout's code, not an installed copy)
 
 # isort: split
 
-import argparse
 import sys
 
+import _policy_args
 import numpy as np
 import report
 
 import envs
 from envs.reference import make_gym
-from sicm_jax import cli
-from sicm_jax.deploy import Policy, PolicyFormatError
+from sicm_jax.deploy import Policy
 
 # The tasks' success distance (reference.md: 5 cm between block and goal).
 THRESHOLD = 0.05
@@ -67,23 +66,12 @@ def rollout(policy: Policy, env, seed: int) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = cli.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    p.add_argument("policies", nargs="+", help="exported policy paths (.npz/.json or stem)")
-    p.add_argument("--episodes", type=int, default=200)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default="benchmarks/results/failure_modes.json")
-    args = p.parse_args(argv)
-    if args.episodes < 1:
-        p.error("--episodes must be >= 1")
+    args = _policy_args.parse(__doc__, "benchmarks/results/failure_modes.json", 200, argv)
+    policies = _policy_args.load_all(args.policies)
+    if policies is None:
+        return 2
     rows = []
-    for path in args.policies:
-        try:
-            policy = Policy.load(path)
-        except (FileNotFoundError, PolicyFormatError) as e:
-            print(f"error: {e}", file=sys.stderr)
-            return 2
+    for path, policy in policies:
         task = envs.canonical_name(policy.env)
         if task == "reach":
             print(f"error: {path} is a Reach policy: there is no block to follow", file=sys.stderr)

@@ -20,17 +20,16 @@ import envs  # noqa: F401  (XLA flags and log level: before JAX loads)
 
 # isort: split
 
-import argparse
 import sys
 
+import _policy_args
 import jax
 import jax.numpy as jnp
 import numpy as np
 import report
 
 from envs.reference import make_gym
-from sicm_jax import cli
-from sicm_jax.deploy import Policy, PolicyFormatError, run_gymnasium
+from sicm_jax.deploy import Policy, run_gymnasium
 
 
 def initial_conditions(env_id: str, episodes: int, seed: int) -> list[dict]:
@@ -58,23 +57,12 @@ def mjx_success(policy: Policy, task: str, first: list[dict]) -> np.ndarray:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = cli.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    p.add_argument("policies", nargs="+", help="exported policy paths (.npz/.json or stem)")
-    p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default="benchmarks/results/transfer.json")
-    args = p.parse_args(argv)
-    if args.episodes < 1:
-        p.error("--episodes must be >= 1")
+    args = _policy_args.parse(__doc__, "benchmarks/results/transfer.json", 100, argv)
+    policies = _policy_args.load_all(args.policies)
+    if policies is None:
+        return 2
     rows = []
-    for path in args.policies:
-        try:
-            policy = Policy.load(path)
-        except (FileNotFoundError, PolicyFormatError) as e:
-            print(f"error: {e}", file=sys.stderr)
-            return 2
+    for path, policy in policies:
         task = envs.canonical_name(policy.env)
         env_id = envs.gym_id(task)
         first = initial_conditions(env_id, args.episodes, args.seed)
