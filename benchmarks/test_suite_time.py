@@ -92,7 +92,8 @@ def run_suite(env: dict[str, str], workers: list[str]) -> dict:
     durations = re.findall(r"^(\d+\.\d+)s (call|setup|teardown)\s+(\S+)", text, re.M)
     files: dict[str, float] = {}
     for s, _, test in durations:
-        files[test.split("::")[0]] = files.get(test.split("::")[0], 0.0) + float(s)
+        name = test.split("::")[0]
+        files[name] = files.get(name, 0.0) + float(s)
     # pytest's short summary (-ra): which tests failed or errored, and why, in one line each
     failures = re.findall(r"^(?:FAILED|ERROR) (.+)$", text, re.M)
     return {
