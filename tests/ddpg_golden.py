@@ -1,11 +1,23 @@
 """DDPG's numbers before and after the learner refactor (issue #10): short CI-sized runs
 whose per-cycle metrics and final parameter sums were written to
 `tests/data/ddpg_golden.json` by the trainer as it was *before* learners/ and samplers
-existed (commit recorded in the file). `tests/test_learners.py` reruns them with today's
-code and requires the same numbers, so the refactor cannot silently change DDPG.
+existed (commit b8a06c0, recorded in the file). `tests/test_learners.py` reruns them
+with today's code and requires the same numbers, so the refactor cannot silently
+change DDPG.
 
-    python tests/ddpg_golden.py          # rewrite the file (only when DDPG is meant to change)
+The numbers are kept per CPU kind (vendor and widest vector extension, `cpu_kind()`):
+XLA's CPU kernels round differently on AVX2 and AVX-512, and a chaotic system amplifies
+that over an epoch (on a Sapphire Rapids the pre-refactor trainer's DDPG+HER losses
+differ from the AMD EPYC's by 0.3%, PER+S-ICM's by up to 44%; no XLA flag, max ISA
+included, makes them agree), while on one CPU kind the pre-refactor trainer and
+today's agree to 1e-7. A CPU kind with no entry skips the test, saying how to add one:
+
+    python tests/ddpg_golden.py          # write this CPU kind's entry (from the code on sys.path)
     python tests/ddpg_golden.py --print  # today's numbers as JSON on stdout (the test's way)
+
+An entry is written by the pre-refactor trainer, not today's: check commit b8a06c0 out
+in a worktree and run this script with that worktree first on PYTHONPATH
+(`git worktree add /tmp/b8 b8a06c0 && PYTHONPATH=/tmp/b8 python tests/ddpg_golden.py`).
 
 Both run at XLA's default backend optimisation level, as every run outside the test
 suite does: the file was written there, and a 1-epoch run at another level rounds
@@ -22,6 +34,7 @@ import envs  # noqa: F401  (XLA flags before JAX)
 import argparse
 import json
 import os
+import platform
 import subprocess
 import sys
 
@@ -57,20 +70,43 @@ def run(name: str) -> dict:
     return out
 
 
+def cpu_kind() -> str:
+    """The CPU's vendor and widest vector extension ("GenuineIntel avx512f",
+    "AuthenticAMD avx2"): what decides how XLA's CPU kernels round here."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            text = f.read()
+    except OSError:
+        return f"{platform.machine()} unknown"
+    field = lambda name: next(  # noqa: E731
+        (ln.split(":", 1)[1].split() for ln in text.splitlines() if ln.startswith(name)), []
+    )
+    flags = field("flags")
+    width = next((x for x in ("avx512f", "avx2", "avx") if x in flags), "no-avx")
+    return f"{' '.join(field('vendor_id')) or platform.machine()} {width}"
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--print", action="store_true", help="print today's numbers, write nothing")
     if p.parse_args().print:
         print(json.dumps({name: run(name) for name in RUNS}))
         return
+    import sicm_jax
+
+    code = os.path.dirname(os.path.dirname(os.path.abspath(sicm_jax.__file__)))
     commit = subprocess.run(
-        ["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=os.path.dirname(__file__)
+        ["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=code
     ).stdout.strip()
-    data = {"commit": commit, "runs": {name: run(name) for name in RUNS}}
+    data = {"cpus": {}}
+    if os.path.exists(PATH):
+        with open(PATH) as f:
+            data = json.load(f)
+    data["cpus"][cpu_kind()] = {"commit": commit, "runs": {name: run(name) for name in RUNS}}
     os.makedirs(os.path.dirname(PATH), exist_ok=True)
     with open(PATH, "w") as f:
         json.dump(data, f, indent=1)
-    print(f"wrote {PATH} at {commit}", file=sys.stderr)
+    print(f"wrote {cpu_kind()!r} into {PATH}: numbers of the code at {commit}", file=sys.stderr)
 
 
 if __name__ == "__main__":

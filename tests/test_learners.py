@@ -17,6 +17,7 @@ import pytest
 from compile_level import without_level
 from ddpg_golden import PATH as GOLDEN_PATH
 from ddpg_golden import RUNS as GOLDEN_RUNS
+from ddpg_golden import cpu_kind as golden_cpu_kind
 from handwritten import adam_step, adam_tree, batch, mlp
 
 from sicm_jax.config import LEARNER_DEFAULTS, METHODS, TrainConfig, preset
@@ -269,7 +270,15 @@ def golden_today():
 @pytest.mark.parametrize("name", sorted(GOLDEN_RUNS))
 def test_ddpg_numbers_unchanged_by_the_learner_refactor(name, golden_today):
     with open(GOLDEN_PATH) as f:
-        want = json.load(f)["runs"][name]
+        cpus = json.load(f)["cpus"]
+    kind = golden_cpu_kind()
+    if kind not in cpus:  # numbers round per CPU kind: see tests/ddpg_golden.py
+        pytest.skip(
+            f"no DDPG golden numbers for this CPU kind ({kind!r}; the file has "
+            f"{sorted(cpus)}): write them with the pre-refactor trainer as "
+            "tests/ddpg_golden.py says"
+        )
+    want = cpus[kind]["runs"][name]
     got = golden_today[name]
     assert set(got) == set(want)
     for k in want:
