@@ -13,6 +13,10 @@ process:
     first epoch  until the first epoch is done (also compiles the test and epoch-end)
     total        until the process exits
 
+A cold run with the seeds vmapped (`SICM_SEED_BATCHING=vmap`, the runner's layout before
+`train.over_seeds` ran them one after another on the CPU) is the reference for that
+change.
+
 Then, in one more fresh process with the warm caches, where the time to the first
 cycle goes for the quickstart config, per program as the runner makes it: without the
 trace cache, tracing (Python, JAX's vmap) and lowering to StableHLO, then compiling
@@ -76,19 +80,17 @@ def runner_programs(args: list[str], tmp: str) -> tuple:
     import envs  # noqa: F401  (XLA flags, the cache: before JAX loads)
 
     # isort: split
-    import jax
-
     from sicm_jax.run import parse
     from sicm_jax.runner import pin_start
-    from sicm_jax.train import make_train
+    from sicm_jax.train import make_train, over_seeds
 
     config, options = parse(args)
     config = pin_start(config.resolve(), tmp, resuming=False)  # the config the run trains
     trainer = make_train(config).trainer
     chunk = max(1, min(options["chunk_cycles"], config.test_every))
     programs = (
-        (f"cycles ({chunk})", f"cycles_{chunk}", jax.vmap(lambda s: trainer.cycles(s, chunk))),
-        ("test", "test", jax.vmap(trainer.test)),
+        (f"cycles ({chunk})", f"cycles_{chunk}", over_seeds(lambda s: trainer.cycles(s, chunk))),
+        ("test", "test", over_seeds(trainer.test)),
     )
     return trainer, trainer.init_seeds(), programs
 
@@ -142,6 +144,7 @@ def main(argv: list[str] | None = None) -> int:
         no_traces = {**cache, "SICM_NO_TRACE_CACHE": "1"}
         cases = (
             ("cold", cold),
+            ("cold_seeds_vmapped", {**cold, "SICM_SEED_BATCHING": "vmap"}),
             ("filling_cache", cache),
             ("warm", cache),
             ("warm_no_trace_cache", no_traces),

@@ -40,6 +40,7 @@ import report
 
 from sicm_jax import cli, make_train, preset
 from sicm_jax.launch import free_port
+from sicm_jax.train import over_seeds
 
 LAYOUTS = [(1, 1), (2, 1), (2, 2)]  # (workers, processes)
 
@@ -58,7 +59,7 @@ def time_cycles(
     )
     trainer = make_train(cfg).trainer
     state = trainer.init_seeds()
-    step = jax.jit(jax.vmap(lambda s: trainer.cycles(s, n_cycles)))
+    step = jax.jit(over_seeds(lambda s: trainer.cycles(s, n_cycles)))  # as the runner
     state, m = step(state)  # compile + fill the buffer a little
     jax.block_until_ready(m)
     best = float("inf")

@@ -1,5 +1,5 @@
-"""A real training run on disk: seeds vmapped in one program, a progress bar, per-epoch
-metrics (JSONL) next to the resolved config, orbax checkpoints every epoch, automatic
+"""A real training run on disk: all seeds in one program (`train.over_seeds`), a progress
+bar, per-epoch metrics (JSONL) next to the resolved config, orbax checkpoints every epoch, automatic
 resume, and the exported policies at the end. The CLI (`sicm_jax.run`) and the
 benchmark scripts are thin layers over `run`.
 
@@ -43,7 +43,7 @@ from sicm_jax.cli import RunInterrupted
 from sicm_jax.config import TrainConfig
 from sicm_jax.experiments import held_threshold, test_rounds
 from sicm_jax.tensorboard_log import TensorBoardLog
-from sicm_jax.train import Trainer, TrainState, make_train
+from sicm_jax.train import Trainer, TrainState, make_train, over_seeds
 
 # Fault injection for the resume tests: exit abruptly after this many cycle chunks.
 CRASH_ENV = "SICM_CRASH_AFTER_CHUNKS"
@@ -447,11 +447,11 @@ def run(
     sizes = {n for chunks in plan for n in chunks}
     # jitted, their traces kept on disk: a resume or the next run skips the tracing
     cycle_fns = {
-        n: trainer.program(f"cycles_{n}", jax.vmap(lambda s, n=n: trainer.cycles(s, n)))
+        n: trainer.program(f"cycles_{n}", over_seeds(lambda s, n=n: trainer.cycles(s, n)))
         for n in sizes
     }
-    test_fn = trainer.program("test", jax.vmap(trainer.test))
-    end_fn = trainer.program("end_epoch", jax.vmap(trainer.end_epoch))
+    test_fn = trainer.program("test", over_seeds(trainer.test))
+    end_fn = trainer.program("end_epoch", over_seeds(trainer.end_epoch))
     crash_after = int(os.environ.get(CRASH_ENV, "0"))
     chunks_done = 0
     called: set[str] = set()  # programs called in this process (the first call compiles)

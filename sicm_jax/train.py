@@ -7,7 +7,8 @@ time), buffer insert, normaliser update, a lax.scan over `n_batches` minibatch u
 trains its forward model, the learner updates, the sampler takes back |TD|), then the
 learner's end-of-cycle hook (DDPG's target update). An *epoch* is a scan over
 `n_cycles` cycles followed by deterministic test episodes. `train` scans epochs, so
-`jax.jit(jax.vmap(train))(keys)` runs several seeds in one program.
+`jax.jit(jax.vmap(train))(keys)` runs several seeds in one program. The runner's
+programs take their seeds through `over_seeds` (one after another on the CPU).
 
 With `n_workers > 1` each host device is one worker of the original MPI code: its own
 envs, buffer and sum-tree; gradients and normaliser statistics are averaged across
@@ -18,6 +19,7 @@ processes (`sicm_jax.distributed`): the same program over a global mesh.
 from __future__ import annotations
 
 import functools
+import os
 from collections.abc import Callable
 from typing import Any
 
@@ -403,7 +405,7 @@ class Trainer:
         """Initial states of all the config's seeds, stacked on a leading seed axis and
         placed on the workers' devices: the layout runs are trained and checkpointed in."""
         if self._init_seeds is None:
-            self._init_seeds = self.program("init_seeds", jax.vmap(self.init))
+            self._init_seeds = self.program("init_seeds", over_seeds(self.init))
         return self.place(self._init_seeds(seed_keys(self.config)), seed_axis=True)
 
     def program(self, name: str, fn: Callable) -> Program:
@@ -458,6 +460,29 @@ def _squeeze(tree):
 
 def _unsqueeze(tree):
     return jax.tree.map(lambda x: x[None], tree)
+
+
+def over_seeds(fn: Callable, how: str | None = None) -> Callable:
+    """`fn` over a leading seed axis of every argument and output, in one program.
+
+    "vmap" batches the seeds into each op; "map" runs them one after another
+    (`lax.map`), each seed with the unbatched program. On the CPU "map" (the default
+    there) runs a Push paper cycle of 5 seeds as fast as "vmap" (7.3 vs 7.6 s) and
+    compiles it in 22 s instead of 36 (the quickstart's cycles: 12 s instead of 16), as
+    XLA compiles one seed's program rather than a batched one; accelerators want the
+    batched ops, so "vmap" is the default elsewhere. Both compute the same per seed, up
+    to the rounding of batched versus unbatched matmuls: `SICM_SEED_BATCHING=vmap`
+    reproduces a run made before this default bit for bit."""
+    how = (
+        how
+        or os.environ.get("SICM_SEED_BATCHING")
+        or ("map" if jax.default_backend() == "cpu" else "vmap")
+    )
+    if how == "vmap":
+        return jax.vmap(fn)
+    if how == "map":
+        return functools.wraps(fn)(lambda *args: jax.lax.map(lambda a: fn(*a), args))
+    raise ValueError(f"over_seeds (SICM_SEED_BATCHING): 'vmap' or 'map', got {how!r}")
 
 
 def make_train(config: TrainConfig, env: Any | None = None) -> Callable[[jax.Array], tuple]:

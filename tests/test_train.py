@@ -85,6 +85,49 @@ def test_vmapped_seeds_are_independent_and_match_separate_runs():
         np.testing.assert_allclose(alone[k][0], both[k][1][0], rtol=0.05, err_msg=k)
 
 
+def _per_seed(params, batch):
+    """A seed's step: its own noise (from its key), a reduction and a pytree out."""
+    noise = jax.random.normal(batch["key"], params["w"].shape)
+    w = params["w"] + 0.1 * noise
+    loss = jnp.mean((batch["x"] @ w - batch["y"]) ** 2)
+    return {"w": w}, {"loss": loss, "grad": jax.grad(lambda w: jnp.sum(batch["x"] @ w))(w)}
+
+
+def test_over_seeds_maps_or_vmaps_what_each_seed_alone_computes(monkeypatch):
+    """The runner's programs take their seeds through over_seeds: "map" (lax.map, the
+    CPU's default) and "vmap" compute per seed what a Python loop of lone calls does."""
+    from sicm_jax.train import over_seeds
+
+    seeds = 3
+    key = jax.random.PRNGKey(0)
+    params = {"w": jax.random.normal(key, (seeds, 5, 2))}
+    batch = {
+        "key": jax.random.split(key, seeds),
+        "x": jax.random.normal(jax.random.fold_in(key, 1), (seeds, 8, 5)),
+        "y": jax.random.normal(jax.random.fold_in(key, 2), (seeds, 8, 2)),
+    }
+    alone = [
+        jax.jit(_per_seed)(*jax.tree.map(lambda a, k=k: a[k], (params, batch)))
+        for k in range(seeds)
+    ]
+    want = jax.tree.map(lambda *xs: np.stack(xs), *alone)
+    for how in ("map", "vmap", None):
+        got = jax.jit(over_seeds(_per_seed, how))(params, batch)
+        assert jax.tree.structure(got) == jax.tree.structure(want)
+        jax.tree.map(lambda g, w: np.testing.assert_allclose(g, w, rtol=1e-5, atol=1e-6), got, want)
+    # On the CPU the default runs the seeds one after another (a loop, not a batch).
+    prims = {e.primitive.name for e in jax.make_jaxpr(over_seeds(_per_seed))(params, batch).eqns}
+    assert ("scan" in prims) == (jax.default_backend() == "cpu"), prims
+    monkeypatch.setenv("SICM_SEED_BATCHING", "vmap")  # the layout of runs made before
+    prims = {e.primitive.name for e in jax.make_jaxpr(over_seeds(_per_seed))(params, batch).eqns}
+    assert "scan" not in prims, prims
+    monkeypatch.setenv("SICM_SEED_BATCHING", "batched")
+    with pytest.raises(ValueError, match="'vmap' or 'map'"):
+        over_seeds(_per_seed)
+    with pytest.raises(ValueError, match="'vmap' or 'map'"):
+        over_seeds(_per_seed, "pmap")
+
+
 def test_a_test_round_every_test_every_cycles():
     """test_every=2 of 4 cycles: two rounds per epoch, after 8 and 16 of its training
     episodes; the epoch reports the last one."""
