@@ -15,6 +15,12 @@ fresh processes so that each gets its own device count.
     python benchmarks/train_throughput.py --scaling --envs push --methods ddpg_her --seeds 1
     python benchmarks/train_throughput.py --envs push --seeds 3 --no-share \\
         --methods ddpg_her ddpg_her_sicm td3_her td3_her_sicm sac_her sac_her_sicm
+    python benchmarks/train_throughput.py --envs push --methods ddpg_her_sicm --seeds 5 \\
+        --no-share --seed-batching map vmap   # the runner's layouts side by side
+
+`--seed-batching` picks how the seeds share a program (`sicm_jax.train.over_seeds`:
+"map" one after another, the runner's default on the CPU; "vmap" batched); without
+it, the runner's default.
 """
 
 from __future__ import annotations
@@ -42,11 +48,26 @@ from sicm_jax import cli, make_train, preset
 from sicm_jax.launch import free_port
 from sicm_jax.train import over_seeds
 
+
+def over_seeds_default() -> str:
+    """The runner's layout of seeds here (over_seeds with no choice)."""
+    return os.environ.get("SICM_SEED_BATCHING") or (
+        "map" if jax.default_backend() == "cpu" else "vmap"
+    )
+
+
 LAYOUTS = [(1, 1), (2, 1), (2, 2)]  # (workers, processes)
 
 
 def time_cycles(
-    env: str, method: str, seeds: int, n_batches: int, n_cycles: int, workers: int, repeats: int
+    env: str,
+    method: str,
+    seeds: int,
+    n_batches: int,
+    n_cycles: int,
+    workers: int,
+    repeats: int,
+    how: str | None = None,
 ) -> float:
     cfg = preset(
         method,
@@ -59,7 +80,7 @@ def time_cycles(
     )
     trainer = make_train(cfg).trainer
     state = trainer.init_seeds()
-    step = jax.jit(over_seeds(lambda s: trainer.cycles(s, n_cycles)))  # as the runner
+    step = jax.jit(over_seeds(lambda s: trainer.cycles(s, n_cycles), how))  # as the runner
     state, m = step(state)  # compile + fill the buffer a little
     jax.block_until_ready(m)
     best = float("inf")
@@ -79,18 +100,21 @@ def _measure(args) -> list[dict]:
     rows = []
     for env in args.envs:
         for method in args.methods:
-            for seeds in args.seeds:
-                t40 = time_cycles(env, method, seeds, 40, args.cycles, args.workers, args.repeats)
+            for seeds, how in ((n, h) for n in args.seeds for h in args.seed_batching):
+                run = (env, method, seeds)
+                knobs = (args.cycles, args.workers, args.repeats, how)
+                t40 = time_cycles(*run, 40, *knobs)
                 if args.no_share:  # one program per method: compute per epoch only
                     t_env = u = float("nan")
                 else:
-                    t1 = time_cycles(env, method, seeds, 1, args.cycles, args.workers, args.repeats)
+                    t1 = time_cycles(*run, 1, *knobs)
                     u = max((t40 - t1) / 39, 0.0)
                     t_env = max(t1 - u, 0.0)
                 row = {
                     "env": env,
                     "method": method,
                     "seeds": seeds,
+                    "seed_batching": how or over_seeds_default(),
                     "workers": args.workers,
                     "processes": args.processes,
                     "cycle_s": t40,
@@ -103,7 +127,7 @@ def _measure(args) -> list[dict]:
                 rows.append(row)
                 if args.result is None:
                     print(
-                        f"{env:6s} {method:16s} seeds {seeds}: cycle {t40:.2f}s  {row['env_steps_per_s']:7.0f} env steps/s  "
+                        f"{env:6s} {method:16s} seeds {seeds} ({row['seed_batching']}): cycle {t40:.2f}s  {row['env_steps_per_s']:7.0f} env steps/s  "
                         f"{row['updates_per_s']:6.1f} updates/s (x1024)  env {_share(row['env_share'])} / updates {_share(row['update_share'])}",
                         flush=True,
                     )
@@ -153,6 +177,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--out", default=None, help="default benchmarks/results/train_throughput[_scaling].json"
     )
+    p.add_argument(
+        "--seed-batching",
+        nargs="+",
+        default=[None],
+        choices=["map", "vmap"],
+        help="how seeds share a program (default: the runner's)",
+    )
     p.add_argument("--scaling", action="store_true", help="1, 2 (one process), 2 (two) workers")
     # one process of a --scaling layout (internal)
     p.add_argument("--processes", type=int, default=1, help=argparse.SUPPRESS)
@@ -183,12 +214,12 @@ def main(argv: list[str] | None = None) -> int:
     else:
         rows = _measure(args)
     lines = [
-        "| env | method | seeds | workers | processes | s / cycle | env steps/s | updates/s (batch 1024) | time in env | time in updates | paper epoch (50 cycles) |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| env | method | seeds | seeds as | workers | processes | s / cycle | env steps/s | updates/s (batch 1024) | time in env | time in updates | paper epoch (50 cycles) |",
+        "|---|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['env']} | {r['method']} | {r['seeds']} | {r['workers']} | {r['processes']} | {r['cycle_s']:.2f} | "
+            f"| {r['env']} | {r['method']} | {r['seeds']} | {r['seed_batching']} | {r['workers']} | {r['processes']} | {r['cycle_s']:.2f} | "
             f"{r['env_steps_per_s']:,.0f} | {r['updates_per_s']:.1f} | "
             f"{_share(r['env_share'])} | {_share(r['update_share'])} | {r['epoch_s_paper']:.0f} s |"
         )

@@ -467,9 +467,10 @@ def over_seeds(fn: Callable, how: str | None = None) -> Callable:
 
     "vmap" batches the seeds into each op; "map" runs them one after another
     (`lax.map`), each seed with the unbatched program. On the CPU "map" (the default
-    there) runs a Push paper cycle of 5 seeds as fast as "vmap" (7.3 vs 7.6 s) and
-    compiles it in 22 s instead of 36 (the quickstart's cycles: 12 s instead of 16), as
-    XLA compiles one seed's program rather than a batched one; accelerators want the
+    there) runs a Push paper cycle of 5 seeds as fast as "vmap" (5.7 vs 6.2 s,
+    benchmarks/train_throughput.py) and compiles faster, as JAX traces and XLA compiles
+    one seed's program rather than a batched one (the quickstart's first cycle: 21.7 s
+    instead of 29.0 with no cache, benchmarks/compile_time.py); accelerators want the
     batched ops, so "vmap" is the default elsewhere. Both compute the same per seed, up
     to the rounding of batched versus unbatched matmuls: `SICM_SEED_BATCHING=vmap`
     reproduces a run made before this default bit for bit."""
