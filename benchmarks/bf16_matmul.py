@@ -34,12 +34,12 @@ import envs  # noqa: F401  (XLA flags and log level: before JAX loads)
 # isort: split
 
 import argparse
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import report
+from _timing import best_time
 
 from sicm_jax import cli
 
@@ -74,19 +74,6 @@ def _bf16_dot_bwd(res, g):
 
 
 bf16_dot.defvjp(_bf16_dot_fwd, _bf16_dot_bwd)
-
-
-def timed(fn, args, calls: int, repeats: int):
-    """(seconds per call, compiled program): the best of `repeats` x `calls` calls."""
-    compiled = jax.jit(fn).lower(*args).compile()
-    jax.block_until_ready(compiled(*args))
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = [compiled(*args) for _ in range(calls)]
-        jax.block_until_ready(out)
-        best = min(best, (time.perf_counter() - t0) / calls)
-    return best, compiled
 
 
 def dot_stays_bf16(compiled) -> bool:
@@ -134,7 +121,7 @@ def layout_rows(repeats: int) -> list[dict]:
     ]
     rows = []
     for layout, precision, fn, args in cases:
-        s, compiled = timed(fn, args, 50, repeats)
+        s, compiled = best_time(fn, args, 50, repeats)
         rows.append(
             {
                 "layout": layout,
@@ -184,7 +171,7 @@ def gradient_rows(repeats: int) -> list[dict]:
         grads = {}
         for name, fn in fns.items():
             vfn = jax.vmap(fn)
-            s, _ = timed(vfn, args, 20, repeats)
+            s, _ = best_time(vfn, args, 20, repeats)
             grads[name] = vfn(*args)[1]
             rows.append(
                 {
@@ -208,9 +195,9 @@ def cycle_rows(seeds: int, repeats: int) -> list[dict]:
     dot: a prototype of a `precision=bf16` option (parameters, optimiser, normaliser
     and everything between the dots stay fp32), measured, not built."""
     import flax.linen as nn
+    from train_throughput import time_cycles
 
-    from sicm_jax import make_train, networks, preset
-    from sicm_jax.train import over_seeds
+    from sicm_jax import networks
 
     def dot_general(x, w, dims, precision=None, preferred_element_type=None):
         lead = x.shape[:-1]
@@ -236,21 +223,8 @@ def cycle_rows(seeds: int, repeats: int) -> list[dict]:
     fp32_mlp = networks.MLP
     for precision in ("fp32", "bf16"):
         networks.MLP = MLP if precision == "bf16" else fp32_mlp
-        try:
-            cfg = preset(
-                "ddpg_her_sicm", env="push", schedule="paper", seeds=seeds, buffer_size=200_000
-            )
-            trainer = make_train(cfg).trainer
-            state = trainer.init_seeds()
-            step = jax.jit(over_seeds(lambda s, t=trainer: t.cycles(s, 1)))
-            state, m = step(state)  # compiles; fills the buffer a little
-            jax.block_until_ready(m)
-            best = float("inf")
-            for _ in range(repeats):
-                t0 = time.perf_counter()
-                state, m = step(state)
-                jax.block_until_ready(m)
-                best = min(best, time.perf_counter() - t0)
+        try:  # the same measurement as train_throughput.py's: 1-cycle chunks
+            best = time_cycles("push", "ddpg_her_sicm", seeds, 40, 1, 1, repeats)
         finally:
             networks.MLP = fp32_mlp
         rows.append({"cycle": f"Push paper, {seeds} seeds", "precision": precision, "s": best})

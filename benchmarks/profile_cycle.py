@@ -41,11 +41,11 @@ import argparse
 import os
 import platform
 import sys
-import time
 
 import jax
 import jax.numpy as jnp
 import report
+from _timing import best_time
 
 from sicm_jax import buffer as buffer_lib
 from sicm_jax import cli, her, make_train, preset
@@ -63,17 +63,9 @@ def _flops(compiled) -> float:
 
 
 def timed(fn, args, calls: int, repeats: int) -> tuple[float, float]:
-    """(seconds per call, FLOPs per call) of jit(fn)(*args): compiled first, then the
-    best of `repeats` runs of `calls` back-to-back calls (dispatch overlaps compute)."""
-    compiled = jax.jit(fn).lower(*args).compile()
-    jax.block_until_ready(compiled(*args))
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = [compiled(*args) for _ in range(calls)]
-        jax.block_until_ready(out)
-        best = min(best, (time.perf_counter() - t0) / calls)
-    return best, _flops(compiled)
+    """(seconds per call, FLOPs per call) of jit(fn)(*args) (`_timing.best_time`)."""
+    s, compiled = best_time(fn, args, calls, repeats)
+    return s, _flops(compiled)
 
 
 def matmul_limits(repeats: int) -> list[dict]:
