@@ -472,8 +472,8 @@ def over_seeds(fn: Callable, how: str | None = None) -> Callable:
     one seed's program rather than a batched one (the quickstart's first cycle: 21.7 s
     instead of 29.0 with no cache, benchmarks/compile_time.py); accelerators want the
     batched ops, so "vmap" is the default elsewhere. Both compute the same per seed, up
-    to the rounding of batched versus unbatched matmuls: `SICM_SEED_BATCHING=vmap`
-    reproduces a run made before this default bit for bit."""
+    to the rounding of batched versus unbatched matmuls; `SICM_SEED_BATCHING=vmap` runs
+    the seeds as the runner did before this default (2026-12-17)."""
     how = (
         how
         or os.environ.get("SICM_SEED_BATCHING")
