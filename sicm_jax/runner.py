@@ -1,7 +1,7 @@
 """A real training run on disk: all seeds in one program (`train.over_seeds`), a
 progress bar, per-epoch metrics (JSONL) next to the resolved config, orbax checkpoints
-every epoch, automatic resume, and the exported policies at the end. The CLI (`sicm_jax.run`) and the
-benchmark scripts are thin layers over `run`.
+every epoch, automatic resume, and the exported policies at the end. The CLI
+(`sicm_jax.run`) and the benchmark scripts are thin layers over `run`.
 
 Layout of `out_dir`:
     config.json        the resolved TrainConfig (what ran, every default filled in)
