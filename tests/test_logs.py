@@ -31,7 +31,8 @@ def _run(code: str, cache: str) -> subprocess.CompletedProcess:
         for k, v in os.environ.items()
         if k not in ("TF_CPP_MIN_LOG_LEVEL", "XLA_FLAGS") and not k.startswith("JAX_")
     }
-    env["SICM_COMPILATION_CACHE"] = cache
+    env["SICM_COMPILATION_CACHE"] = cache  # its own cache: the hits are what is tested,
+    env.pop("SICM_NO_COMPILATION_CACHE", None)  # also in a suite run without one
     return subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=600, env=env
     )
