@@ -75,7 +75,8 @@ def run_suite(env: dict[str, str], workers: list[str]) -> dict:
     proc = subprocess.run(
         [sys.executable, "-m", "pytest", "-q", "--durations=0", *workers],
         cwd=ROOT,
-        env={**env, "SICM_TEST_TIMELINE": timeline},
+        # wide "terminal": pytest cuts each short-summary line to the width, message first
+        env={**env, "SICM_TEST_TIMELINE": timeline, "COLUMNS": "1000"},
         capture_output=True,
         text=True,
     )
@@ -105,6 +106,8 @@ def run_suite(env: dict[str, str], workers: list[str]) -> dict:
         "workers": spans,
         "failures": failures,
         "summary": text.splitlines()[-1],
+        # what a failure printed (tracebacks and captured output), to read afterwards
+        "output_tail": text[-30_000:] if proc.returncode else "",
     }
 
 
