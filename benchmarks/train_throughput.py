@@ -46,15 +46,7 @@ import report
 
 from sicm_jax import cli, make_train, preset
 from sicm_jax.launch import free_port
-from sicm_jax.train import over_seeds
-
-
-def over_seeds_default() -> str:
-    """The runner's layout of seeds here (over_seeds with no choice)."""
-    return os.environ.get("SICM_SEED_BATCHING") or (
-        "map" if jax.default_backend() == "cpu" else "vmap"
-    )
-
+from sicm_jax.train import over_seeds, seed_batching
 
 LAYOUTS = [(1, 1), (2, 1), (2, 2)]  # (workers, processes)
 
@@ -114,7 +106,7 @@ def _measure(args) -> list[dict]:
                     "env": env,
                     "method": method,
                     "seeds": seeds,
-                    "seed_batching": how or over_seeds_default(),
+                    "seed_batching": seed_batching(how),
                     "workers": args.workers,
                     "processes": args.processes,
                     "cycle_s": t40,

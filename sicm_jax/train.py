@@ -462,6 +462,15 @@ def _unsqueeze(tree):
     return jax.tree.map(lambda x: x[None], tree)
 
 
+def seed_batching(how: str | None = None) -> str:
+    """The layout `over_seeds` uses: `how`, else SICM_SEED_BATCHING, else the backend's."""
+    return (
+        how
+        or os.environ.get("SICM_SEED_BATCHING")
+        or ("map" if jax.default_backend() == "cpu" else "vmap")
+    )
+
+
 def over_seeds(fn: Callable, how: str | None = None) -> Callable:
     """`fn` over a leading seed axis of every argument and output, in one program.
 
@@ -474,11 +483,7 @@ def over_seeds(fn: Callable, how: str | None = None) -> Callable:
     batched ops, so "vmap" is the default elsewhere. Both compute the same per seed, up
     to the rounding of batched versus unbatched matmuls; `SICM_SEED_BATCHING=vmap` runs
     the seeds as the runner did before this default (2026-12-17)."""
-    how = (
-        how
-        or os.environ.get("SICM_SEED_BATCHING")
-        or ("map" if jax.default_backend() == "cpu" else "vmap")
-    )
+    how = seed_batching(how)
     if how == "vmap":
         return jax.vmap(fn)
     if how == "map":
