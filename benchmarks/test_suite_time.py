@@ -2,8 +2,9 @@
 process from the repository root: with the machine's compilation cache as it is
 (warm once the suite has run on this machine), with a new empty cache (what a fresh
 machine or CI with a cold cache sees: it compiles everything once, and fills the cache
-as it goes), or with none (`SICM_NO_COMPILATION_CACHE=1`: every process compiles
-everything). Saves the total, the pass/fail counts and the slowest tests.
+as it goes), or cold (`SICM_NO_COMPILATION_CACHE=1`: nothing compiled before is read;
+tests/suite_cache.py gives the suite and its subprocesses a new cache of their own).
+Saves the total, the pass/fail counts and the slowest tests.
 
     python benchmarks/test_suite_time.py                 # the cache as it is
     python benchmarks/test_suite_time.py --cache empty   # a cold start
@@ -28,6 +29,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Mapping
 
 import report
 
@@ -64,6 +66,24 @@ def worker_timeline(path: str, t0: float) -> dict:
         for k in ("first_s", "last_s", "tests_s"):
             w[k] = round(w[k], 1)
     return dict(sorted(spans.items()))
+
+
+def suite_env(cache: str, environ: Mapping[str, str], tmp: str) -> dict[str, str]:
+    """The suite's environment for `--cache` mode `cache`: this process's, less what
+    importing sicm_jax here put in it. That import points JAX_COMPILATION_CACHE_DIR at
+    the machine's cache; handed down, the suite would read that cache in every mode
+    (a `none` run measured that way was warm). `tmp`: where an empty cache goes."""
+    env = {k: v for k, v in environ.items() if k != "TF_CPP_MIN_LOG_LEVEL"}
+    if cache == "as-is":
+        return env
+    env = {k: v for k, v in env.items() if not k.startswith("JAX_COMPILATION")}
+    env.pop("SICM_COMPILATION_CACHE", None)
+    env.pop("SICM_NO_COMPILATION_CACHE", None)
+    if cache in ("empty", "warm"):
+        env["SICM_COMPILATION_CACHE"] = os.path.join(tmp, "xla")
+    else:
+        env["SICM_NO_COMPILATION_CACHE"] = "1"
+    return env
 
 
 def run_suite(env: dict[str, str], workers: list[str]) -> dict:
@@ -167,13 +187,8 @@ def main(argv: list[str] | None = None) -> int:
 
     workers = [] if args.workers is None else ["-n", args.workers]
     name = args.workers or f"auto: {max(1, min(os.cpu_count() or 1, 4))}"
-    env = {k: v for k, v in os.environ.items() if k != "TF_CPP_MIN_LOG_LEVEL"}
     with tempfile.TemporaryDirectory() as tmp:
-        if args.cache in ("empty", "warm"):
-            env = {k: v for k, v in env.items() if not k.startswith("JAX_COMPILATION")}
-            env["SICM_COMPILATION_CACHE"] = os.path.join(tmp, "xla")
-        elif args.cache == "none":
-            env["SICM_NO_COMPILATION_CACHE"] = "1"
+        env = suite_env(args.cache, os.environ, tmp)
         if args.cache == "warm":  # the same new cache twice: filled, then warm
             first = run_suite(env, workers)
             save(argv, out_for("empty"), "empty", first, workers, name)

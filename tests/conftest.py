@@ -3,6 +3,10 @@ the same few programs (one set per task, fixed batch shapes)."""
 
 from __future__ import annotations
 
+import suite_cache  # noqa: F401  (a cold suite's own compilation cache: before JAX starts)
+
+# isort: split
+
 import compile_level  # noqa: F401  (XLA optimisation level 1: before JAX starts)
 
 # isort: split

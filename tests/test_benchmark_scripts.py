@@ -209,3 +209,26 @@ def test_failure_modes_sorts_hand_made_block_paths():
     assert mode(fell, goal) == "fell"
     # the reset's own position counts for neither 'reached' nor 'moved'
     assert mode(np.array([goal] + [rest] * 3), goal) == "far"
+
+
+def test_suite_env_hands_down_no_cache_that_importing_sicm_jax_named():
+    """Importing sicm_jax in the timing script sets JAX_COMPILATION_CACHE_DIR to the
+    machine's cache: the `none` and `empty` suites must not inherit it (a `none` run
+    that did read the machine's warm cache), `as-is` keeps it."""
+    suite_env = load("test_suite_time.py").suite_env
+    parent = {
+        "PATH": "/bin",
+        "TF_CPP_MIN_LOG_LEVEL": "1",
+        "JAX_COMPILATION_CACHE_DIR": "/home/u/.cache/sicm_jax/xla",
+        "SICM_COMPILATION_CACHE": "/elsewhere",
+        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "1",
+    }
+    none = suite_env("none", parent, "/tmp/t")
+    assert none["SICM_NO_COMPILATION_CACHE"] == "1" and none["PATH"] == "/bin"
+    assert not {"JAX_COMPILATION_CACHE_DIR", "SICM_COMPILATION_CACHE"} & set(none)
+    for mode in ("empty", "warm"):
+        env = suite_env(mode, {**parent, "SICM_NO_COMPILATION_CACHE": "1"}, "/tmp/t")
+        assert env["SICM_COMPILATION_CACHE"] == os.path.join("/tmp/t", "xla")
+        assert "JAX_COMPILATION_CACHE_DIR" not in env and "SICM_NO_COMPILATION_CACHE" not in env
+    as_is = suite_env("as-is", parent, "/tmp/t")
+    assert as_is == {k: v for k, v in parent.items() if k != "TF_CPP_MIN_LOG_LEVEL"}
