@@ -2,8 +2,8 @@
 
 Why: the flag means that nothing compiled before may be read, and without a cache at all
 each of the ~25 training subprocesses that the CLI, crash and multi-process tests start
-compiles the same four programs again (~30 s each): 23 min for the suite instead of 12
-(benchmarks/test_suite_time.py --cache none). So the suite's first process (pytest-xdist's
+compiles the same four programs (cycles, test round, epoch end, init) again, most of a
+minute each on two busy cores. So the suite's first process (pytest-xdist's
 controller, before it starts the workers) swaps the flag for a compilation cache of the
 session's own: a new empty directory, removed when that process exits. The suite and the
 processes it starts share what they compile there, and read nothing compiled before it
