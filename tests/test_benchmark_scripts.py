@@ -232,3 +232,70 @@ def test_suite_env_hands_down_no_cache_that_importing_sicm_jax_named():
         assert "JAX_COMPILATION_CACHE_DIR" not in env and "SICM_NO_COMPILATION_CACHE" not in env
     as_is = suite_env("as-is", parent, "/tmp/t")
     assert as_is == {k: v for k, v in parent.items() if k != "TF_CPP_MIN_LOG_LEVEL"}
+
+
+def test_compile_profile_sums_events_per_test_and_process():
+    """Hand-made event lines of two processes: one test's compiles are summed over the
+    pytest worker and its subprocess; events outside a test and other events apart."""
+    aggregate = load("compile_profile.py").aggregate
+    compile_, trace = (
+        "/jax/core/compile/backend_compile_duration",
+        "/jax/core/compile/jaxpr_trace_duration",
+    )
+    lines = [
+        {"events": [[trace, 0.5, "t.py::a"], [compile_, 2.0, "t.py::a"], [compile_, 1.0, ""]]},
+        {"events": [[compile_, 3.0, "t.py::a"], ["/jax/other", 9.0, "t.py::a"]]},
+    ]
+    got = aggregate(lines)
+    assert got["t.py::a"] == {
+        "trace_s": 0.5,
+        "lower_s": 0.0,
+        "compile_s": 5.0,
+        "compiles": 2,
+        "processes": 2,
+    }
+    assert got["(no test)"]["compile_s"] == 1.0 and got["(no test)"]["processes"] == 1
+
+
+_PROFILED = """
+import subprocess, sys
+import jax, jax.numpy as jnp
+
+def test_in_process():
+    jax.jit(lambda x: jnp.sin(x) * 3)(jnp.ones(4)).block_until_ready()
+
+def test_in_a_subprocess():
+    code = "import jax, jax.numpy as jnp; jax.jit(lambda x: jnp.cos(x) + 7)(jnp.ones(5))"
+    subprocess.run([sys.executable, "-c", code], check=True)
+"""
+
+
+def test_compile_profile_sees_compiles_in_the_tests_subprocesses(tmp_path):
+    """A real pytest run of two tests through the script: the compile in the test's own
+    process and the one in the subprocess it starts are each attributed to their test."""
+    test_file = tmp_path / "test_profiled.py"
+    test_file.write_text(_PROFILED)
+    out = tmp_path / "profile.json"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            os.path.join(BENCHMARKS, "compile_profile.py"),
+            str(test_file),
+            "-n",
+            "0",
+            "-p",
+            "no:cacheprovider",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    import json
+
+    rows = {r["test"].split("::")[-1]: r for r in json.loads(out.read_text())["rows"]}
+    for name in ("test_in_process", "test_in_a_subprocess"):
+        assert rows[name]["compiles"] >= 1 and rows[name]["compile_s"] > 0, rows
+        assert rows[name]["processes"] == 1, rows  # the worker, or only the subprocess

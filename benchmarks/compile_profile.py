@@ -1,0 +1,192 @@
+"""Where a pytest run's JAX time goes: tracing, lowering and XLA compiling, per test and
+per test file, summed over every process the tests run in, the subprocesses they start
+included (the CLI, crash and multi-process tests train in subprocesses).
+
+    python benchmarks/compile_profile.py                       # the whole suite, as the README runs it
+    python benchmarks/compile_profile.py tests/test_train.py   # pytest's own arguments
+    SICM_NO_COMPILATION_CACHE=1 python benchmarks/compile_profile.py   # cold
+
+How: a `sitecustomize` module in a temporary folder put first on PYTHONPATH, so every
+Python process of the run loads it, registers a listener for JAX's compile-duration
+events (jax.monitoring) as soon as JAX is imported, and appends its events to one file
+when it exits; a pytest plugin from that folder names the running test in the
+environment, which the subprocesses inherit. A process that dies by a signal
+(the crash tests' SIGKILLs) writes nothing, so those are missing. The listener itself
+costs nearly nothing, but the seconds are those of a run in which everything else ran
+too: compare tests of one run, and time the suite with test_suite_time.py.
+"""
+
+from __future__ import annotations
+
+import _checkout  # noqa: F401  (this checkout's code, not an installed copy)
+
+# isort: split
+
+import argparse
+import collections
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import report
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+EVENTS = {
+    "/jax/core/compile/jaxpr_trace_duration": "trace_s",
+    "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
+    "/jax/core/compile/backend_compile_duration": "compile_s",
+}
+TEST_ENV = "SICM_PROFILE_TEST"
+OUT_ENV = "SICM_PROFILE_OUT"
+
+SITECUSTOMIZE = f'''
+import atexit, importlib.abc, importlib.machinery, json, os, sys
+_OUT, _events = os.environ.get("{OUT_ENV}"), []
+
+def _listener(event, duration, **kw):
+    _events.append([event, duration, os.environ.get("{TEST_ENV}", "")])
+
+def _dump():
+    try:
+        if _events:
+            with open(_OUT, "a") as f:
+                f.write(json.dumps({{"worker": os.environ.get("PYTEST_XDIST_WORKER"),
+                                     "argv0": sys.argv[0], "events": _events}}) + "\\n")
+    except Exception:
+        pass  # a process under a file-size limit (the full-disk test): its events are lost
+
+class _AfterJaxMonitoring(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path, target=None):
+        if name != "jax.monitoring":
+            return None
+        sys.meta_path.remove(self)
+        spec = importlib.machinery.PathFinder.find_spec(name, path)
+        run = spec.loader.exec_module
+        def exec_module(module):
+            run(module)
+            module.register_event_duration_secs_listener(_listener)
+        spec.loader.exec_module = exec_module
+        return spec
+
+if _OUT:
+    atexit.register(_dump)
+    sys.meta_path.insert(0, _AfterJaxMonitoring())
+'''
+
+PLUGIN = f'''
+import os, pytest
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    os.environ["{TEST_ENV}"] = item.nodeid
+    yield
+    os.environ["{TEST_ENV}"] = ""
+'''
+
+
+def aggregate(lines: list[dict]) -> dict[str, dict]:
+    """Per test: seconds of tracing, lowering and compiling, how many programs compiled,
+    and how many processes (the pytest worker and its subprocesses) reported them.
+    Events outside any test (imports, collection) count under "(no test)"."""
+    tests: dict[str, dict] = collections.defaultdict(
+        lambda: {"trace_s": 0.0, "lower_s": 0.0, "compile_s": 0.0, "compiles": 0, "processes": 0}
+    )
+    for line in lines:
+        seen = set()
+        for event, seconds, test in line["events"]:
+            field = EVENTS.get(event)
+            if field is None:
+                continue
+            row = tests[test or "(no test)"]
+            row[field] += seconds
+            row["compiles"] += field == "compile_s"
+            seen.add(test or "(no test)")
+        for test in seen:
+            tests[test]["processes"] += 1
+    return dict(tests)
+
+
+def by_file(tests: dict[str, dict]) -> dict[str, dict]:
+    files: dict[str, dict] = {}
+    for test, row in tests.items():
+        f = files.setdefault(test.split("::")[0], dict.fromkeys(row, 0))
+        for k, v in row.items():
+            f[k] += v
+    return files
+
+
+def _table(rows: dict[str, dict], name: str, top: int) -> list[str]:
+    lines = [
+        f"| {name} | compile s | trace s | lower s | programs compiled | processes |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    order = sorted(rows.items(), key=lambda kv: -(kv[1]["compile_s"] + kv[1]["trace_s"]))
+    for key, r in order[:top]:
+        lines.append(
+            f"| {key} | {r['compile_s']:.1f} | {r['trace_s']:.1f} | {r['lower_s']:.1f} "
+            f"| {r['compiles']} | {r['processes']} |"
+        )
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument(
+        "--out", default=os.path.join(ROOT, "benchmarks", "results", "compile_profile.json")
+    )
+    p.add_argument("--top", type=int, default=30, help="rows of the per-test table")
+    args, pytest_args = p.parse_known_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        with open(os.path.join(tmp, "sitecustomize.py"), "w") as f:
+            f.write(SITECUSTOMIZE)
+        with open(os.path.join(tmp, "sicm_profile_plugin.py"), "w") as f:
+            f.write(PLUGIN)
+        events = os.path.join(tmp, "events.jsonl")
+        env = {k: v for k, v in os.environ.items() if k != "TF_CPP_MIN_LOG_LEVEL"}
+        env[OUT_ENV] = events
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [tmp, env.get("PYTHONPATH")]))
+        env["PYTEST_ADDOPTS"] = " ".join(
+            filter(None, [env.get("PYTEST_ADDOPTS"), "-p sicm_profile_plugin"])
+        )
+        t0 = time.time()
+        proc = subprocess.run(
+            [sys.executable, "-m", "pytest", "-q", *pytest_args], cwd=ROOT, env=env
+        )
+        wall = time.time() - t0
+        lines = []
+        if os.path.exists(events):
+            with open(events) as f:
+                lines = [json.loads(line) for line in f]
+    tests = aggregate(lines)
+    files = by_file(tests)
+    total = {k: sum(r[k] for r in tests.values()) for k in ("trace_s", "lower_s", "compile_s")}
+    table = [
+        f"pytest -q {' '.join(pytest_args)}: exit {proc.returncode} in {wall / 60:.1f} min; "
+        f"{len(lines)} processes reported; seconds summed over them: compile "
+        f"{total['compile_s']:.0f}, trace {total['trace_s']:.0f}, lower {total['lower_s']:.0f}",
+        "",
+        *_table(files, "file", len(files)),
+        "",
+        *_table(tests, "test", args.top),
+    ]
+    report.save(
+        "compile_profile.py",
+        argv,
+        args.out,
+        [{"test": t, **r} for t, r in sorted(tests.items())],
+        table,
+        wall_s=wall,
+        returncode=proc.returncode,
+        processes=len(lines),
+        cold=os.environ.get("SICM_NO_COMPILATION_CACHE") == "1",
+    )
+    return proc.returncode
+
+
+if __name__ == "__main__":
+    sys.exit(main())
