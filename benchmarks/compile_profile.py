@@ -2,8 +2,8 @@
 per test file, summed over every process the tests run in, the subprocesses they start
 included (the CLI, crash and multi-process tests train in subprocesses).
 
-    python benchmarks/compile_profile.py                       # the whole suite, as the README runs it
-    python benchmarks/compile_profile.py tests/test_train.py   # pytest's own arguments
+    python benchmarks/compile_profile.py                          # the suite, as the README runs it
+    python benchmarks/compile_profile.py -- tests/test_train.py   # pytest's arguments after --
     SICM_NO_COMPILATION_CACHE=1 python benchmarks/compile_profile.py   # cold
 
 How: a `sitecustomize` module in a temporary folder put first on PYTHONPATH, so every
@@ -30,6 +30,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from typing import NoReturn
 
 import report
 
@@ -132,15 +133,23 @@ def _table(rows: dict[str, dict], name: str, top: int) -> list[str]:
     return lines
 
 
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        print(f"{self.prog}: error: {message} (see --help)", file=sys.stderr)
+        sys.exit(2)
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    argv = sys.argv[1:] if argv is None else argv
+    ours, pytest_args = (
+        (argv[: argv.index("--")], argv[argv.index("--") + 1 :]) if "--" in argv else (argv, [])
     )
+    p = _Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument(
         "--out", default=os.path.join(ROOT, "benchmarks", "results", "compile_profile.json")
     )
     p.add_argument("--top", type=int, default=30, help="rows of the per-test table")
-    args, pytest_args = p.parse_known_args(argv)
+    args = p.parse_args(ours)
     with tempfile.TemporaryDirectory() as tmp:
         with open(os.path.join(tmp, "sitecustomize.py"), "w") as f:
             f.write(SITECUSTOMIZE)
