@@ -44,7 +44,7 @@ TEST_ENV = "SICM_PROFILE_TEST"
 OUT_ENV = "SICM_PROFILE_OUT"
 
 SITECUSTOMIZE = f'''
-import atexit, importlib.abc, importlib.machinery, json, os, sys
+import atexit, fcntl, importlib.abc, importlib.machinery, json, os, sys
 _OUT, _events = os.environ.get("{OUT_ENV}"), []
 
 def _listener(event, duration, **kw):
@@ -54,6 +54,7 @@ def _dump():
     try:
         if _events:
             with open(_OUT, "a") as f:
+                fcntl.flock(f, fcntl.LOCK_EX)  # processes end together: one line each
                 f.write(json.dumps({{"worker": os.environ.get("PYTEST_XDIST_WORKER"),
                                      "argv0": sys.argv[0], "events": _events}}) + "\\n")
     except Exception:
