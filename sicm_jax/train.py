@@ -390,7 +390,7 @@ class Trainer:
         mesh = parallel.mesh(self.n_workers)
         lead = (None,) if seed_axis else ()
         specs = _state_specs(state)
-        shard = lambda spec: jax.sharding.NamedSharding(mesh, P(*lead, *spec))  # noqa: E731
+        shard = lambda spec: jax.sharding.NamedSharding(mesh, _spec(*lead, *spec))  # noqa: E731
         return jax.tree.map(lambda x, spec: _put(x, shard(spec)), state, specs)
 
     def replicate(self, tree: Any) -> Any:
@@ -444,6 +444,17 @@ class Trainer:
 # rule, the base seed (the seeds' keys are arguments), and PER's beta horizon as
 # written (`beta_updates`, what the sampler uses, is keyed instead).
 UNTRACED_FIELDS = ("epochs", "seed", "stop_at_success", "stop_patience", "per_beta_updates")
+
+
+def _spec(*axes: str | None) -> P:
+    """P(*axes) without trailing Nones. P(None) and P() lay an array out alike, but a
+    program's outputs carry the short form: a state placed with the long one is another
+    argument signature, so a stored program would be traced, exported and read from the
+    compilation cache a second time for its own outputs."""
+    axes_list = list(axes)
+    while axes_list and axes_list[-1] is None:
+        axes_list.pop()
+    return P(*axes_list)
 
 
 def _put(x: Any, sharding: jax.sharding.Sharding) -> jax.Array:

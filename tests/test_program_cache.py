@@ -12,6 +12,7 @@ import sys
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from flax import struct
 
 from sicm_jax.program_cache import Program, source_digest
@@ -195,3 +196,24 @@ def test_config_fields_no_program_reads_leave_the_programs_and_their_key_unchang
         return [jax.jit(fn).lower(x).as_text(debug_info=False) for fn, x in programs]
 
     assert modules(a) == modules(b)
+
+
+def test_a_placed_multi_worker_state_has_the_layout_the_stored_programs_return():
+    """A stored program returns its replicated leaves as P(), not P(None); a state
+    placed with P(None) (the seed axis) is then another argument signature, and the
+    runner's first chunk traced, exported and loaded the cycle program twice. Placed as
+    the programs return it, a program fed its own output is traced once."""
+    from sicm_jax import preset
+    from sicm_jax.train import Trainer, over_seeds
+
+    if len(jax.devices()) < 2:
+        pytest.skip("needs 2 devices (the suite's CPU has them: envs.platform)")
+    config = preset("ddpg_her", env="reach", schedule="ci", seeds=2, n_workers=2)
+    trainer = Trainer(config, capacity=8)
+    state = trainer.init_seeds()
+    step = Program(over_seeds(lambda s: s.replace(epoch=s.epoch + 1)), "step", 0, directory=None)
+    again = step(step(state))
+    assert step.traced == 1
+    assert np.array_equal(np.asarray(again.epoch), np.asarray(state.epoch) + 2)
+    buffers = {x.sharding.spec for x in jax.tree.leaves(again.buffer)}
+    assert buffers == {jax.sharding.PartitionSpec(None, "devices")}  # still split by worker
