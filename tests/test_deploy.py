@@ -59,16 +59,27 @@ def test_deploy_imports_with_numpy_alone(reach_run):
 
 
 def test_mjx_trained_policy_solves_gymnasium_fetchreach(reach_run):
-    _, out, _ = reach_run
+    """The policy a run recommends, exported and deployed as its closing summary says:
+    the epoch with the best mean MJX test success (chosen without looking at the
+    Gymnasium env), seed 0, succeeds in >= 90% of 50 FetchReach-v4 episodes. Not the
+    last epoch's: a 320-episode run can end in a dip (AMD EPYC, 2026-12-18: seed 0
+    tested at 70, 90, 100, 65% after epochs 1-4, and the epoch-4 policy solved 88%)."""
+    from sicm_jax.checkpoint import best_epoch
+    from sicm_jax.runner import summary
+
+    result, out, _ = reach_run
+    best = best_epoch(result.history)
+    assert f"python -m sicm_jax.export {out} --epoch {best}" in summary(result)
+    policy = os.path.join(out, f"best_epoch{best}_seed0")
+    exported = subprocess.run(
+        [sys.executable, "-m", "sicm_jax.export", out, "--epoch", str(best), "--out", policy],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert exported.returncode == 0, exported.stderr
     res = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "sicm_jax.deploy",
-            os.path.join(out, "policy_seed0"),
-            "env=FetchReach-v4",
-            "episodes=50",
-        ],
+        [sys.executable, "-m", "sicm_jax.deploy", policy, "env=FetchReach-v4", "episodes=50"],
         capture_output=True,
         text=True,
         timeout=600,

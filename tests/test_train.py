@@ -144,9 +144,10 @@ def test_a_test_round_every_test_every_cycles():
 def test_her_per_sicm_solves_reach_with_seeds_on_two_device_workers(reach_run):
     """DDPG+HER+PER+S-ICM, the paper's method with everything on, learns Reach in 320
     episodes (a policy that stays put succeeds in about 2%: a 5 cm ball in Reach's
-    30 cm goal cube). Here (AMD EPYC) seeds 0 and 1 test at 75/75, 85/100, 95/100 and
-    95/85% after epochs 1-4, seeds 2 and 3 at 55/60, 100/90, 100/100 and 90/100%; their
-    exported policies succeed in 94-98% of 50 FetchReach-v4 episodes."""
+    30 cm goal cube). Here (AMD EPYC, 2026-12-18, seeds through lax.map) seeds 0 and 1
+    test at 70/75, 90/100, 100/100 and 65/80% after epochs 1-4: a dip at the end, hence
+    the best of the last two rounds (seed 0's best-epoch policy solves 100% of 50
+    FetchReach-v4 episodes, its last one 88%: tests/test_deploy.py)."""
     result, out, _ = reach_run
     rows = result.history
     success = [r["test_success_mean"] for r in rows]
