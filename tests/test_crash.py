@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import resource
 import shutil
 import signal
 import subprocess
@@ -138,6 +137,14 @@ def test_sigterm_stops_like_ctrl_c_and_a_repeat_does_not_abort():
     assert ctrl_c.exit_code == 130 and str(ctrl_c).startswith("interrupted in epoch 3 after")
 
 
+_WITH_FILE_SIZE_LIMIT = """
+import os, resource, sys
+limit = int(sys.argv[1])
+resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+os.execv(sys.argv[2], sys.argv[2:])
+"""
+
+
 @pytest.mark.heavy(seconds=71)
 def test_a_full_disk_ends_with_one_line_and_the_same_command_resumes(uninterrupted, tmp_path):
     """A disk that fills during the first checkpoint, simulated by a file size limit
@@ -152,13 +159,15 @@ def test_a_full_disk_ends_with_one_line_and_the_same_command_resumes(uninterrupt
     # (a write cut at the limit would leave a truncated one behind).
     env = {k: v for k, v in os.environ.items() if k != "TF_CPP_MIN_LOG_LEVEL"}
     env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "1e9"
+    # The limit is set by a small Python that then execs the run, not by preexec_fn:
+    # that would run Python between fork and exec in this multithreaded (JAX) process,
+    # which can deadlock (Python warns about it).
     full = subprocess.run(
-        cli_command(out),
+        [sys.executable, "-c", _WITH_FILE_SIZE_LIMIT, str(limit), *cli_command(out)],
         capture_output=True,
         text=True,
         timeout=900,
         env=env,
-        preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit)),
     )
     lines = [line for line in full.stderr.splitlines() if line.strip()]
     assert full.returncode == 2 and len(lines) == 1, full.stderr[-3000:]
