@@ -19,6 +19,7 @@ import logging
 import os
 import shutil
 import sys
+import warnings
 from typing import Any
 
 import jax
@@ -44,8 +45,17 @@ def _drop_closed_loop_errors() -> None:
     """After a failed write (disk full, a file size limit) orbax closes its event loop
     while tensorstore's other writes are in flight; as each finishes, its callback into
     the closed loop raises "Event loop is closed", which Python reports through
-    `sys.unraisablehook`, one traceback per write, seconds later on a slow machine.
+    `sys.unraisablehook`, one traceback per write, seconds later on a slow machine;
+    a write orbax had not yet scheduled is collected unawaited, and Python warns.
     Those say nothing the error does not: drop them, pass every other report on."""
+    # A write not yet started when the loop closed is a coroutine never awaited: Python
+    # warns when it is collected, at any time up to the interpreter's exit
+    # (added on every call: filterwarnings drops a duplicate, and pytest resets filters).
+    warnings.filterwarnings(
+        "ignore",
+        message=r"coroutine 'async_serialize_from_host\.<locals>\.write_fragment' was never",
+        category=RuntimeWarning,
+    )
     previous = sys.unraisablehook
     if getattr(previous, "drops_closed_loop_errors", False):
         return

@@ -214,6 +214,45 @@ def test_a_failed_checkpoint_write_reports_nothing_but_its_error(tmp_path):
     assert done.stderr == "", done.stderr[-3000:]
 
 
+_UNSCHEDULED_WRITE = """
+import asyncio, sys
+if sys.argv[1] == "guarded":
+    from sicm_jax.checkpoint import _drop_closed_loop_errors
+    _drop_closed_loop_errors()
+
+async def async_serialize_from_host():  # orbax's names: the warning carries them
+    async def write_fragment():
+        pass
+    loop = asyncio.new_event_loop()
+    loop.close()  # orbax's loop, closed by a failed write before this one was scheduled
+    try:
+        loop.create_task(write_fragment())
+    except RuntimeError:
+        pass
+
+asyncio.run(async_serialize_from_host())
+"""
+
+
+def test_a_write_the_failed_save_never_started_prints_nothing():
+    """The race behind CI's one failure (stop 29): a write orbax had not yet scheduled
+    when a failed write closed its loop is a coroutine never awaited, which Python
+    warns about when it is collected, up to the interpreter's exit. Reproduced here
+    without the race; the unguarded run shows the warning the guard drops."""
+    runs = {
+        mode: subprocess.run(
+            [sys.executable, "-c", _UNSCHEDULED_WRITE, mode],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        for mode in ("unguarded", "guarded")
+    }
+    assert all(r.returncode == 0 for r in runs.values()), [r.stderr for r in runs.values()]
+    assert "write_fragment' was never awaited" in runs["unguarded"].stderr
+    assert runs["guarded"].stderr == "", runs["guarded"].stderr
+
+
 def test_a_run_refuses_to_resume_on_other_env_physics(uninterrupted, tmp_path):
     """env.json records the env's fingerprint: a run whose recorded physics differs from
     today's env (as after an edited scene XML) is refused with one line, exit 2, and
