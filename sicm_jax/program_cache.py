@@ -154,8 +154,31 @@ class Program:
         signature = repr((str(in_tree), [_leaf_signature(x) for x in leaves]))
         ready = self._ready.get(signature)
         if ready is None:
-            ready = self._ready[signature] = self._prepare(leaves, in_tree, signature)
+            ready = self._ready[signature] = self._prepare_in_turn(leaves, in_tree, signature)
         return ready
+
+    def _prepare_in_turn(self, leaves: list, in_tree: Any, signature: str) -> tuple[Callable, Any]:
+        """In a multi-process run, process 0 compiles first and the others wait, then
+        read its compiled program from the persistent cache (each traces its own: a
+        trace names the process's devices). Why: JAX
+        writes the persistent cache from process 0 only, so a program the others compile
+        at the same time is thrown away; on one machine that doubled a cold start's
+        compile work (the processes share its cores). All processes call programs in
+        the same order, so the barriers pair up."""
+        if jax.process_count() == 1:
+            return self._prepare(leaves, in_tree, signature)
+        from sicm_jax import distributed
+
+        # the name and a count, alike in every process (a signature names its own devices)
+        turn = f"program {self.name} #{len(self._ready)}: process 0 compiled it"
+        first = jax.process_index() == 0
+        if not first:
+            distributed.barrier(turn)
+        call, out_tree = self._prepare(leaves, in_tree, signature)
+        compiled = call.trace(*leaves).lower().compile()
+        if first:
+            distributed.barrier(turn)
+        return compiled, out_tree
 
     def digest(self, signature: str) -> str:
         text = "\n".join((environment(), self.name, self.key, signature))

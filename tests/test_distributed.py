@@ -134,13 +134,13 @@ def _cache_run(cache: str) -> list[dict]:
 def test_every_process_reads_the_programs_process_0_cached(tmp_path):
     """JAX writes the persistent cache from process 0 only; on CPU its key used to
     differ per process, so process 1 recompiled every program on every start
-    (sicm_jax/cache_keys.py). Second start: both processes find the program. In the
-    first, process 0 compiles it; process 1 finds it too when it looks after process 0
-    wrote it (3 of 25 starts here), a race that is the point of the key, so either is
-    accepted there."""
+    (sicm_jax/cache_keys.py). Second start: both processes find the program. First
+    start, on an empty cache: process 0 compiles it while process 1 waits, then finds
+    it (before, both compiled at once and process 1's work was thrown away; it found
+    process 0's only when it happened to look later, 3 of 25 starts here)."""
     cache = str(tmp_path / "xla")
     first = _cache_run(cache)
-    assert first[0]["hits"] == 0 and first[1]["hits"] in (0, 1), first  # the cache was empty
+    assert first[0]["hits"] == 0 and first[1]["hits"] >= 1, first  # the cache was empty
     second = _cache_run(cache)
     assert all(r["hits"] >= 1 for r in second), second
     assert len({r["total"] for r in first + second}) == 1, (first, second)  # one result

@@ -1,6 +1,7 @@
 """One process of a two-process group (tests/test_distributed.py): compile one program
-that spans both processes' devices, and print whether the persistent compilation cache
-supplied it (JSON: cache hits, the result)."""
+that spans both processes' devices (a `sicm_jax.program_cache.Program`, as the runner's
+are), and print whether the persistent compilation cache supplied it (JSON: cache hits,
+the result)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import envs  # noqa: F401  (XLA flags and the cache, before JAX starts)
 # isort: split
 
 from sicm_jax.distributed import ProcessGroup, initialize
+from sicm_jax.program_cache import Program
 
 process_id, port = int(sys.argv[1]), sys.argv[2]
 initialize(ProcessGroup(coordinator=f"localhost:{port}", num_processes=2, process_id=process_id))
@@ -29,5 +31,7 @@ jax.monitoring.register_event_listener(
 mesh = jax.make_mesh((2,), ("workers",))
 local = np.arange(8, dtype=np.float32).reshape(1, 8) + process_id
 x = jax.make_array_from_process_local_data(NamedSharding(mesh, P("workers")), local)
-total = jax.jit(lambda x: (jnp.sin(x) * jnp.cos(2.0 * x)).sum())(x)  # an all-reduce
+# an all-reduce, as the runner's programs are called: process 0 compiles it first
+program = Program(lambda x: (jnp.sin(x) * jnp.cos(2.0 * x)).sum(), "sum", {}, directory=None)
+total = program(x)
 print(json.dumps({"hits": len(hits), "total": float(total)}))
