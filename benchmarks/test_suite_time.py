@@ -4,7 +4,9 @@ process from the repository root: with the machine's compilation cache as it is
 machine or CI with a cold cache sees: it compiles everything once, and fills the cache
 as it goes), or cold (`SICM_NO_COMPILATION_CACHE=1`: nothing compiled before is read;
 tests/suite_cache.py gives the suite and its subprocesses a new cache of their own).
-Saves the total, the pass/fail counts and the slowest tests.
+Saves the total, the pass/fail counts, every test's seconds, and every Python process
+the suite started (its command, wall and CPU seconds: where the ~25 training
+subprocesses' time goes).
 
     python benchmarks/test_suite_time.py                 # the cache as it is
     python benchmarks/test_suite_time.py --cache empty   # a cold start
@@ -23,11 +25,14 @@ import _checkout  # noqa: F401  (this checkout's code, not an installed copy)
 # isort: split
 
 import argparse
+import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Mapping
 
@@ -68,6 +73,64 @@ def worker_timeline(path: str, t0: float) -> dict:
     return dict(sorted(spans.items()))
 
 
+def read_cpu_times() -> tuple[float, float, float]:
+    """(busy, steal, total) CPU seconds of the whole machine since boot (/proc/stat's
+    first line; busy is user, nice, system, irq and softirq)."""
+    with open("/proc/stat") as f:
+        fields = [float(x) for x in f.readline().split()[1:]]
+    user, nice, system, idle, iowait, irq, softirq, steal = (fields + [0.0] * 8)[:8]
+    tick = os.sysconf("SC_CLK_TCK")
+    busy = user + nice + system + irq + softirq
+    return busy / tick, steal / tick, (busy + idle + iowait + steal) / tick
+
+
+def sample_cpu(stop: threading.Event, samples: list, period_s: float = 0.5) -> None:
+    """Until `stop`: (time, busy, steal, total) every `period_s` (a background thread)."""
+    while True:
+        samples.append((time.time(), *read_cpu_times()))
+        if stop.wait(period_s):
+            samples.append((time.time(), *read_cpu_times()))
+            return
+
+
+def idle_by_test(samples: list, timeline: str, cores: int) -> dict:
+    """How much of the machine the suite left unused, and during which tests: each
+    sampling interval's idle core-seconds (cores not busy, steal excluded) shared out
+    among the tests running then (per the timeline conftest.py writes). Returns the
+    totals and the tests with the most idle core-seconds during them."""
+    spans: list[tuple[float, float, str]] = []
+    starts: dict[tuple[str, str], float] = {}
+    if os.path.exists(timeline):
+        with open(timeline) as f:
+            for line in f:
+                worker, event, when, test = line.split(maxsplit=3)
+                if event == "start":
+                    starts[worker, test.strip()] = float(when)
+                else:
+                    began = starts.pop((worker, test.strip()), float(when))
+                    spans.append((began, float(when), test.strip()))
+    idle: dict[str, float] = {}
+    total_idle = total_steal = 0.0
+    for (t0, b0, s0, _), (t1, b1, s1, _) in zip(samples, samples[1:]):
+        dt = t1 - t0
+        free = max(0.0, cores * dt - (b1 - b0) - (s1 - s0))
+        total_idle += free
+        total_steal += s1 - s0
+        running = [test for a, b, test in spans if a < t1 and b > t0]
+        for test in running or ["(no test running)"]:
+            idle[test] = idle.get(test, 0.0) + free / max(1, len(running))
+    top = sorted(idle.items(), key=lambda kv: -kv[1])[:25]
+    wall = samples[-1][0] - samples[0][0] if len(samples) > 1 else 0.0
+    return {
+        "cores": cores,
+        "wall_s": round(wall, 1),
+        "idle_core_s": round(total_idle, 1),
+        "steal_core_s": round(total_steal, 1),
+        "busy_fraction": round(1 - total_idle / (cores * wall), 3) if wall else None,
+        "idle_during": [{"test": t, "idle_core_s": round(v, 1)} for t, v in top],
+    }
+
+
 def suite_env(cache: str, environ: Mapping[str, str], tmp: str) -> dict[str, str]:
     """The suite's environment for `--cache` mode `cache`: this process's, less what
     importing sicm_jax here put in it. That import points JAX_COMPILATION_CACHE_DIR at
@@ -86,23 +149,94 @@ def suite_env(cache: str, environ: Mapping[str, str], tmp: str) -> dict[str, str
     return env
 
 
+# Imported at start-up by every Python process the suite starts (its directory leads
+# PYTHONPATH): at exit it appends its command, wall and CPU seconds to SICM_PROCESS_LOG.
+_PROCESS_LOGGER = """
+import atexit, json, os, resource, sys, time
+_start = time.time()
+
+def _log():
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    line = {"pid": os.getpid(), "ppid": os.getppid(), "argv": sys.argv[:6],
+            "start": round(_start, 2), "wall_s": round(time.time() - _start, 2),
+            "cpu_s": round(usage.ru_utime + usage.ru_stime, 2)}
+    with open(os.environ["SICM_PROCESS_LOG"], "a") as f:
+        f.write(json.dumps(line) + "\\n")
+
+if os.environ.get("SICM_PROCESS_LOG"):
+    atexit.register(_log)
+"""
+
+
+def process_logger(directory: str, env: Mapping[str, str]) -> dict[str, str]:
+    """The environment variables that make every Python process started with them log
+    itself into `directory`/processes.jsonl (a sitecustomize.py written there)."""
+    with open(os.path.join(directory, "sitecustomize.py"), "w") as f:
+        f.write(_PROCESS_LOGGER)
+    return {
+        "PYTHONPATH": os.pathsep.join(filter(None, [directory, env.get("PYTHONPATH")])),
+        "SICM_PROCESS_LOG": os.path.join(directory, "processes.jsonl"),
+    }
+
+
+def process_kind(argv: list[str]) -> str:
+    """A process's kind from its command: the script or module file it ran (`python -m
+    sicm_jax.run` is sicm_jax/run.py, pytest's controller pytest/__main__.py), or
+    `python -c` (pytest-xdist's workers, and the tests' small scripts)."""
+    if not argv or not argv[0]:
+        return "?"
+    if argv[0] == "-c":
+        return "python -c"
+    return "/".join(os.path.normpath(argv[0]).split(os.sep)[-2:])
+
+
+def process_summary(path: str) -> dict:
+    """Per kind of process (pytest's own included): how many ran, their wall and CPU
+    seconds summed. Kinds ordered by CPU seconds."""
+    kinds: dict[str, dict] = {}
+    if os.path.exists(path):
+        with open(path) as f:
+            for line in f:
+                p = json.loads(line)
+                k = kinds.setdefault(process_kind(p["argv"]), {"n": 0, "wall_s": 0.0, "cpu_s": 0.0})
+                k["n"] += 1
+                k["wall_s"] = round(k["wall_s"] + p["wall_s"], 1)
+                k["cpu_s"] = round(k["cpu_s"] + p["cpu_s"], 1)
+    return dict(sorted(kinds.items(), key=lambda kv: -kv[1]["cpu_s"]))
+
+
 def run_suite(env: dict[str, str], workers: list[str]) -> dict:
     """One `python -m pytest -q` in a fresh process: wall time, counts, the slowest
     tests, and each test file's seconds (its tests' setup, call and teardown summed:
     `--durations=0` reports them all)."""
     timeline = tempfile.NamedTemporaryFile(suffix=".timeline", delete=False).name
+    logger = tempfile.mkdtemp(prefix="sicm-process-log-")
+    samples: list = []
+    stop = threading.Event()
+    sampler = threading.Thread(target=sample_cpu, args=(stop, samples), daemon=True)
+    sampler.start()
     t0 = time.time()
     proc = subprocess.run(
         [sys.executable, "-m", "pytest", "-q", "--durations=0", *workers],
         cwd=ROOT,
         # wide "terminal": pytest cuts each short-summary line to the width, message first
-        env={**env, "SICM_TEST_TIMELINE": timeline, "COLUMNS": "1000"},
+        env={
+            **env,
+            "SICM_TEST_TIMELINE": timeline,
+            "COLUMNS": "1000",
+            **process_logger(logger, env),
+        },
         capture_output=True,
         text=True,
     )
     wall = time.time() - t0
+    stop.set()
+    sampler.join()
     spans = worker_timeline(timeline, t0)
+    usage = idle_by_test(samples, timeline, os.cpu_count() or 1)
     os.unlink(timeline)
+    processes = process_summary(os.path.join(logger, "processes.jsonl"))
+    shutil.rmtree(logger, ignore_errors=True)
     text = proc.stdout + proc.stderr
     counts = {
         k: int(n)
@@ -122,6 +256,9 @@ def run_suite(env: dict[str, str], workers: list[str]) -> dict:
         "returncode": proc.returncode,
         **counts,
         "slowest": [{"s": float(s), "when": w, "test": t} for s, w, t in durations[:25]],
+        "tests": [{"s": float(s), "when": w, "test": t} for s, w, t in durations],
+        "processes": processes,
+        "cpu_usage": usage,
         "files": dict(sorted(files.items(), key=lambda kv: -kv[1])),
         "workers": spans,
         "failures": failures,
@@ -146,6 +283,22 @@ def save(argv, out: str, cache: str, row: dict, workers: list[str], name: str) -
         "| seconds (a worker's: setup + call + teardown of its tests) | file |",
         "|---:|---|",
         *[f"| {s:.1f} | {f} |" for f, s in row["files"].items()],
+        "",
+        "| processes the suite ran (pytest's own too) | count | wall s | CPU s |",
+        "|---|---:|---:|---:|",
+        *[
+            f"| {k} | {v['n']} | {v['wall_s']} | {v['cpu_s']} |"
+            for k, v in row["processes"].items()
+        ],
+        "",
+        f"the machine's {row['cpu_usage']['cores']} cores were busy "
+        f"{row['cpu_usage']['busy_fraction']} of the time "
+        f"({row['cpu_usage']['idle_core_s']} idle core-seconds, "
+        f"{row['cpu_usage']['steal_core_s']} stolen by the hypervisor); idle during:",
+        "",
+        "| idle core-seconds (shared among the tests running) | test |",
+        "|---:|---|",
+        *[f"| {x['idle_core_s']} | {x['test']} |" for x in row["cpu_usage"]["idle_during"]],
         "",
         "| worker | first test starts (s) | last test ends (s) | its tests' seconds |",
         "|---|---:|---:|---:|",

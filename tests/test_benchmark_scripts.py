@@ -189,6 +189,47 @@ def test_suite_timeline_gives_each_workers_span_busy_time_and_files_in_order(tmp
     assert load("test_suite_time.py").worker_timeline(str(tmp_path / "absent"), 0.0) == {}
 
 
+def test_suite_process_log_counts_each_python_process_and_its_children(tmp_path):
+    """Every Python process started with the logger's environment logs itself once at
+    exit, a child too: here a parent that runs two children (a module and a -c script),
+    one burning CPU; counted and summed per kind."""
+    script = load("test_suite_time.py")
+    env = {**os.environ, **script.process_logger(str(tmp_path), os.environ)}
+    child = "import subprocess, sys; [subprocess.run([sys.executable, *a]) for a in {}]"
+    burn = ["-c", "import time; t = time.process_time()\nwhile time.process_time() - t < 0.3: pass"]
+    quiet = ["-m", "json.tool", "--help"]
+    done = subprocess.run(
+        [sys.executable, "-c", child.format([burn, quiet])], env=env, capture_output=True
+    )
+    assert done.returncode == 0, done.stderr
+    kinds = script.process_summary(str(tmp_path / "processes.jsonl"))
+    assert set(kinds) == {"python -c", "json/tool.py"}, kinds
+    assert kinds["python -c"]["n"] == 2 and kinds["json/tool.py"]["n"] == 1
+    assert kinds["python -c"]["cpu_s"] >= 0.3  # the burner's own seconds
+    assert kinds["json/tool.py"]["cpu_s"] < 0.3
+    assert script.process_summary(str(tmp_path / "absent.jsonl")) == {}
+
+
+def test_suite_idle_cores_are_shared_among_the_tests_running_then(tmp_path):
+    """Made-up /proc/stat samples on 2 cores, worked out by hand: second 0-1 fully busy,
+    1-2 one core idle (tests a and b running: half each), 2-3 both idle with 0.5 core
+    stolen (only b running: 1.5 idle core-seconds, steal is not idle)."""
+    (tmp_path / "timeline").write_text(
+        "gw0 start 100.0 a\ngw1 start 100.5 b\ngw0 end 102.0 a\ngw1 end 103.0 b\n"
+    )
+    samples = [(100.0, 0.0, 0.0, 0.0), (101.0, 2.0, 0.0, 2.0)]
+    samples += [(102.0, 3.0, 0.0, 4.0), (103.0, 3.0, 0.5, 6.0)]
+    usage = load("test_suite_time.py").idle_by_test(samples, str(tmp_path / "timeline"), 2)
+    assert usage["idle_core_s"] == 2.5 and usage["steal_core_s"] == 0.5
+    assert usage["busy_fraction"] == round(1 - 2.5 / 6, 3)
+    assert usage["idle_during"] == [
+        {"test": "b", "idle_core_s": 2.0},
+        {"test": "a", "idle_core_s": 0.5},
+    ]
+    busy, steal, total = load("test_suite_time.py").read_cpu_times()
+    assert 0 < busy <= total and 0 <= steal <= total
+
+
 def test_failure_modes_sorts_hand_made_block_paths():
     """One made-up failed episode per mode (5 cm threshold, block resting at z 0.425,
     goal 20 cm away along x), and the order of the rules: a block that fell after
