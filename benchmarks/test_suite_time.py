@@ -170,7 +170,8 @@ if os.environ.get("SICM_PROCESS_LOG"):
 
 def process_logger(directory: str, env: Mapping[str, str]) -> dict[str, str]:
     """The environment variables that make every Python process started with them log
-    itself into `directory`/processes.jsonl (a sitecustomize.py written there)."""
+    itself into `directory`/processes.jsonl (a sitecustomize.py written there, which
+    shadows any other sitecustomize on the path for the suite's run)."""
     with open(os.path.join(directory, "sitecustomize.py"), "w") as f:
         f.write(_PROCESS_LOGGER)
     return {
