@@ -131,7 +131,8 @@ class Program:
         self.fn, self.name = fn, name
         self.key = json.dumps(key, sort_keys=True, default=str)
         self._directory = directory
-        self._ready: dict[str, tuple[Callable, Any]] = {}
+        # per argument signature: (what runs it, its output tree, the jitted program)
+        self._ready: dict[str, tuple[Callable, Any, Any]] = {}
         self.traced = 0  # how many times this process traced `fn` (the tests count them)
 
     @property
@@ -140,33 +141,36 @@ class Program:
 
     def __call__(self, *args: Any) -> Any:
         leaves, in_tree = jax.tree.flatten(args)
-        call, out_tree = self._ready_for(leaves, in_tree)
+        call, out_tree, _ = self._ready_for(leaves, in_tree)
         return jax.tree.unflatten(out_tree, call(*leaves))
 
     def lower(self, *args: Any) -> jax.stages.Lowered:
         """The program for these arguments, read from the cache (or traced and stored),
         as a `Lowered`: `.compile()` it to time the compilation alone."""
         leaves, in_tree = jax.tree.flatten(args)
-        call, _ = self._ready_for(leaves, in_tree)
-        return call.trace(*leaves).lower()
+        _, _, jitted = self._ready_for(leaves, in_tree)
+        return jitted.trace(*leaves).lower()
 
-    def _ready_for(self, leaves: list, in_tree: Any) -> tuple[Callable, Any]:
+    def _ready_for(self, leaves: list, in_tree: Any) -> tuple[Callable, Any, Any]:
         signature = repr((str(in_tree), [_leaf_signature(x) for x in leaves]))
         ready = self._ready.get(signature)
         if ready is None:
             ready = self._ready[signature] = self._prepare_in_turn(leaves, in_tree, signature)
         return ready
 
-    def _prepare_in_turn(self, leaves: list, in_tree: Any, signature: str) -> tuple[Callable, Any]:
+    def _prepare_in_turn(
+        self, leaves: list, in_tree: Any, signature: str
+    ) -> tuple[Callable, Any, Any]:
         """In a multi-process run, process 0 compiles first and the others wait, then
         read its compiled program from the persistent cache (each traces its own: a
-        trace names the process's devices). Why: JAX
-        writes the persistent cache from process 0 only, so a program the others compile
-        at the same time is thrown away; on one machine that doubled a cold start's
-        compile work (the processes share its cores). All processes call programs in
-        the same order, so the barriers pair up."""
+        trace names the process's devices). Why: JAX writes the persistent cache from
+        process 0 only, so a program the others compile at the same time is thrown
+        away; on one machine that doubled a cold start's compile work (the processes
+        share its cores). All processes call programs in the same order, so the
+        barriers pair up."""
         if jax.process_count() == 1:
-            return self._prepare(leaves, in_tree, signature)
+            jitted, out_tree = self._prepare(leaves, in_tree, signature)
+            return jitted, out_tree, jitted
         from sicm_jax import distributed
 
         # the name and a count, alike in every process (a signature names its own devices)
@@ -174,11 +178,11 @@ class Program:
         first = jax.process_index() == 0
         if not first:
             distributed.barrier(turn)
-        call, out_tree = self._prepare(leaves, in_tree, signature)
-        compiled = call.trace(*leaves).lower().compile()
+        jitted, out_tree = self._prepare(leaves, in_tree, signature)
+        compiled = jitted.trace(*leaves).lower().compile()  # what the calls then run
         if first:
             distributed.barrier(turn)
-        return compiled, out_tree
+        return compiled, out_tree, jitted
 
     def digest(self, signature: str) -> str:
         text = "\n".join((environment(), self.name, self.key, signature))

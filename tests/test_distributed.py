@@ -144,6 +144,7 @@ def test_every_process_reads_the_programs_process_0_cached(tmp_path):
     second = _cache_run(cache)
     assert all(r["hits"] >= 1 for r in second), second
     assert len({r["total"] for r in first + second}) == 1, (first, second)  # one result
+    assert all(r["lowers"] for r in first + second)
 
 
 def test_a_process_independent_key_drops_only_the_device_entries():

@@ -34,4 +34,5 @@ x = jax.make_array_from_process_local_data(NamedSharding(mesh, P("workers")), lo
 # an all-reduce, as the runner's programs are called: process 0 compiles it first
 program = Program(lambda x: (jnp.sin(x) * jnp.cos(2.0 * x)).sum(), "sum", {}, directory=None)
 total = program(x)
-print(json.dumps({"hits": len(hits), "total": float(total)}))
+lowers = "stablehlo" in program.lower(x).as_text()  # a benchmark's way in, here too
+print(json.dumps({"hits": len(hits), "total": float(total), "lowers": lowers}))
