@@ -26,6 +26,8 @@ from __future__ import annotations
 import dataclasses
 import os
 import re
+import socket
+import zlib
 from typing import Any
 
 from sicm_jax.cli import first_line
@@ -157,6 +159,27 @@ def any_process(flag: bool) -> bool:
 
     flags = multihost_utils.process_allgather(np.asarray(flag, np.int32))
     return bool(np.any(flags))
+
+
+def allgather(values: list[int]) -> Any:
+    """Every process's `values` (integers below 2**31: JAX's default integers are 32
+    bits): an array [process, value] on every process. All processes must call it at
+    the same point."""
+    import jax
+    import numpy as np
+
+    mine = np.asarray(values, np.int32)
+    if jax.process_count() == 1:
+        return mine[None]
+    from jax.experimental import multihost_utils
+
+    return np.asarray(multihost_utils.process_allgather(mine))
+
+
+def host_id() -> int:
+    """This machine's name as a number (31 bits of its crc32), to compare machines
+    across processes."""
+    return zlib.crc32(socket.gethostname().encode()) & 0x7FFFFFFF
 
 
 def barrier(name: str) -> None:

@@ -161,14 +161,15 @@ class Program:
     def _prepare_in_turn(
         self, leaves: list, in_tree: Any, signature: str
     ) -> tuple[Callable, Any, Any]:
-        """In a multi-process run, process 0 compiles first and the others wait, then
-        read its compiled program from the persistent cache (each traces its own: a
-        trace names the process's devices). Why: JAX writes the persistent cache from
-        process 0 only, so a program the others compile at the same time is thrown
-        away; on one machine that doubled a cold start's compile work (the processes
-        share its cores). All processes call programs in the same order, so the
-        barriers pair up."""
-        if jax.process_count() == 1:
+        """In a multi-process run on one machine with the persistent cache on, process
+        0 compiles first and the others wait, then read its compiled program from the
+        cache (each traces its own: a trace names the process's devices). Why: JAX
+        writes the persistent cache from process 0 only, so a program the others
+        compiled at the same time was thrown away, and on one machine those compiles
+        shared its cores: a cold start did the compile work twice. Across machines
+        the others compile at once, as before (their caches may not be process 0's).
+        All processes call programs in the same order, so the barriers pair up."""
+        if not _compile_in_turn():
             jitted, out_tree = self._prepare(leaves, in_tree, signature)
             return jitted, out_tree, jitted
         from sicm_jax import distributed
@@ -215,6 +216,20 @@ class Program:
         _traced_here += 1
         exported = jax.export.export(jax.jit(flat))(*leaves)
         return {"format": FORMAT, "module": bytes(exported.serialize()), "out_tree": out_tree[0]}
+
+
+@functools.cache
+def _compile_in_turn() -> bool:
+    """Whether this run's processes compile each program in turn (Program's
+    _prepare_in_turn): more than one, all on this machine, all with the persistent
+    cache on. Every process asks at its first program call (one collective)."""
+    if jax.process_count() == 1:
+        return False
+    from sicm_jax import distributed
+
+    cache_on = int(bool(jax.config.jax_compilation_cache_dir))
+    everyone = distributed.allgather([distributed.host_id(), cache_on])
+    return bool((everyone[:, 0] == everyone[0, 0]).all() and everyone[:, 1].all())
 
 
 def _init_lapack() -> None:

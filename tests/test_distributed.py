@@ -147,6 +147,14 @@ def test_every_process_reads_the_programs_process_0_cached(tmp_path):
     assert all(r["lowers"] for r in first + second)
 
 
+def test_one_process_gathers_its_own_row_and_the_host_id_is_stable():
+    from sicm_jax import distributed
+
+    host = distributed.host_id()
+    assert 0 <= host < 2**31 and host == distributed.host_id()
+    np.testing.assert_array_equal(distributed.allgather([host, 1]), [[host, 1]])
+
+
 def test_a_process_independent_key_drops_only_the_device_entries():
     from sicm_jax.cache_keys import without_field
 
