@@ -43,30 +43,38 @@ from sicm_jax import cli
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
+def test_spans(path: str) -> list[tuple[str, str, float, float]]:
+    """(worker, test, start, end) per finished test, from the timeline tests/conftest.py
+    writes (a start and an end line per test); [] without one."""
+    if not os.path.exists(path):
+        return []
+    spans, starts = [], {}
+    with open(path) as f:
+        for line in f:
+            worker, event, when, test = line.split(maxsplit=3)
+            test = test.strip()
+            if event == "start":
+                starts[worker, test] = float(when)
+            else:
+                spans.append((worker, test, starts.pop((worker, test), float(when)), float(when)))
+    return spans
+
+
 def worker_timeline(path: str, t0: float) -> dict:
     """Per pytest-xdist worker (tests/conftest.py writes the lines): seconds from the
     suite's start to its first test and past its last, the seconds its tests ran, and
     its files in the order it ran them, each with its start and seconds. A worker that
     ends long before the last shows a schedule that could be balanced better."""
-    if not os.path.exists(path):
-        return {}
     spans: dict[str, dict] = {}
-    starts: dict[tuple[str, str], float] = {}
-    with open(path) as f:
-        for line in f:
-            worker, event, when, test = line.split(maxsplit=3)
-            test, when = test.strip(), float(when) - t0
-            if event == "start":
-                starts[worker, test] = when
-                continue
-            began = starts.pop((worker, test), when)
-            w = spans.setdefault(worker, {"first_s": began, "last_s": when, "tests_s": 0.0})
-            w["first_s"], w["last_s"] = min(w["first_s"], began), max(w["last_s"], when)
-            w["tests_s"] += when - began
-            files = w.setdefault("files", {})
-            name = test.split("::")[0]
-            entry = files.setdefault(name, {"start_s": round(began, 1), "s": 0.0})
-            entry["s"] = round(entry["s"] + when - began, 1)
+    for worker, test, began, when in test_spans(path):
+        began, when = began - t0, when - t0
+        w = spans.setdefault(worker, {"first_s": began, "last_s": when, "tests_s": 0.0})
+        w["first_s"], w["last_s"] = min(w["first_s"], began), max(w["last_s"], when)
+        w["tests_s"] += when - began
+        files = w.setdefault("files", {})
+        name = test.split("::")[0]
+        entry = files.setdefault(name, {"start_s": round(began, 1), "s": 0.0})
+        entry["s"] = round(entry["s"] + when - began, 1)
     for w in spans.values():
         for k in ("first_s", "last_s", "tests_s"):
             w[k] = round(w[k], 1)
@@ -98,17 +106,7 @@ def idle_by_test(samples: list, timeline: str, cores: int) -> dict:
     sampling interval's idle core-seconds (cores not busy, steal excluded) shared out
     among the tests running then (per the timeline conftest.py writes). Returns the
     totals and the tests with the most idle core-seconds during them."""
-    spans: list[tuple[float, float, str]] = []
-    starts: dict[tuple[str, str], float] = {}
-    if os.path.exists(timeline):
-        with open(timeline) as f:
-            for line in f:
-                worker, event, when, test = line.split(maxsplit=3)
-                if event == "start":
-                    starts[worker, test.strip()] = float(when)
-                else:
-                    began = starts.pop((worker, test.strip()), float(when))
-                    spans.append((began, float(when), test.strip()))
+    spans = [(began, ended, test) for _, test, began, ended in test_spans(timeline)]
     idle: dict[str, float] = {}
     total_idle = total_steal = 0.0
     for (t0, b0, s0, _), (t1, b1, s1, _) in zip(samples, samples[1:]):
