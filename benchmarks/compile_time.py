@@ -88,9 +88,15 @@ def runner_programs(args: list[str], tmp: str) -> tuple:
     config = pin_start(config.resolve(), tmp, resuming=False)  # the config the run trains
     trainer = make_train(config).trainer
     chunk = max(1, min(options["chunk_cycles"], config.test_every))
+    # (label, name, fn, reads the replay buffer), as the runner makes them
     programs = (
-        (f"cycles ({chunk})", f"cycles_{chunk}", over_seeds(lambda s: trainer.cycles(s, chunk))),
-        ("test", "test", over_seeds(trainer.test)),
+        (
+            f"cycles ({chunk})",
+            f"cycles_{chunk}",
+            over_seeds(lambda s: trainer.cycles(s, chunk)),
+            True,
+        ),
+        ("test", "test", over_seeds(trainer.test), False),
     )
     return trainer, trainer.init_seeds(), programs
 
@@ -100,15 +106,18 @@ def stages(args: list[str], tmp: str) -> list[dict]:
     (`Trainer.program`): without the trace cache (traced, lowered and exported in
     memory, then compiled: a load from the compilation cache) and with it (read from
     the trace cache, then compiled: the same load)."""
+    from sicm_jax.train import without_replay
+
     trainer, state, programs = runner_programs(args, tmp)
     rows = []
-    for label, name, fn in programs:
+    for label, name, fn, reads_replay in programs:
         row = {"program": label.split(" ")[0]}
+        arg = state if reads_replay else without_replay(state)
         for case, store in (("no_trace_cache", False), ("trace_cache", True)):
             trainer.store_programs = store
-            program = trainer.program(name, fn)
+            program = trainer.program(name, fn, reads_replay)
             t0 = time.perf_counter()
-            lowered = program.lower(state)
+            lowered = program.lower(arg)
             t1 = time.perf_counter()
             lowered.compile()
             t2 = time.perf_counter()

@@ -58,10 +58,13 @@ def measure(args: list[str]) -> list[dict]:
     import jax
     import numpy as np
 
+    from sicm_jax.train import without_replay
+
     with tempfile.TemporaryDirectory() as tmp:
-        _, state, programs = runner_programs(args, tmp)
+        _, full, programs = runner_programs(args, tmp)
         rows = []
-        for name, _, fn in programs:
+        for name, _, fn, reads_replay in programs:
+            state = full if reads_replay else without_replay(full)
             t0 = time.perf_counter()
             lowered = jax.jit(fn).lower(state)
             t1 = time.perf_counter()

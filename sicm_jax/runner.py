@@ -43,7 +43,14 @@ from sicm_jax.cli import RunInterrupted
 from sicm_jax.config import TrainConfig
 from sicm_jax.experiments import held_threshold, test_rounds
 from sicm_jax.tensorboard_log import TensorBoardLog
-from sicm_jax.train import Trainer, TrainState, make_train, over_seeds
+from sicm_jax.train import (
+    Trainer,
+    TrainState,
+    make_train,
+    over_seeds,
+    with_replay,
+    without_replay,
+)
 
 # Fault injection for the resume tests: exit abruptly after this many cycle chunks.
 CRASH_ENV = "SICM_CRASH_AFTER_CHUNKS"
@@ -450,8 +457,11 @@ def run(
         n: trainer.program(f"cycles_{n}", over_seeds(lambda s, n=n: trainer.cycles(s, n)))
         for n in sizes
     }
-    test_fn = trainer.program("test", over_seeds(trainer.test))
-    end_fn = trainer.program("end_epoch", over_seeds(trainer.end_epoch))
+    # the test round and the epoch's end never read the replay buffer: their programs
+    # take the state without it, so a run extended to more epochs (a grown buffer)
+    # compiles only its cycle programs again
+    test_fn = trainer.program("test", over_seeds(trainer.test), reads_replay=False)
+    end_fn = trainer.program("end_epoch", over_seeds(trainer.end_epoch), reads_replay=False)
     crash_after = int(os.environ.get(CRASH_ENV, "0"))
     chunks_done = 0
     called: set[str] = set()  # programs called in this process (the first call compiles)
@@ -524,12 +534,14 @@ def run(
                 if r < len(tests):  # this round's test ran before the Ctrl-C
                     continue
                 with compiling("test"):
-                    state, test = test_fn(state)
+                    light, test = test_fn(without_replay(state))
+                    state = with_replay(light, state)
                 tests.append(test)
             cycles = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=1), *parts)
             tests = jax.tree.map(lambda *xs: jnp.stack(xs, axis=1), *tests)  # [seed, round]
             with compiling("end_epoch"):
-                state, metrics = end_fn(state, cycles, tests)
+                light, metrics = end_fn(without_replay(state), cycles, tests)
+                state = with_replay(light, state)
             metrics = jax.tree.map(np.asarray, metrics)
             row = epoch_row(metrics, wall0 + time.perf_counter() - t0, config.seeds)
             # env steps of this epoch's training episodes, all seeds, per second of wall time

@@ -408,20 +408,26 @@ class Trainer:
             self._init_seeds = self.program("init_seeds", over_seeds(self.init))
         return self.place(self._init_seeds(seed_keys(self.config)), seed_axis=True)
 
-    def program(self, name: str, fn: Callable) -> Program:
+    def program(self, name: str, fn: Callable, reads_replay: bool = True) -> Program:
         """`jax.jit(fn)` for a function of this trainer, its trace kept on disk for the
         next process (`program_cache`), keyed by the config and buffer allocation that
-        `fn` closes over. Set `store_programs = False` before the first call on a
-        trainer whose parts you replace (the key cannot see them)."""
-        return Program(fn, name, self.program_key(), "default" if self.store_programs else None)
+        `fn` closes over. `reads_replay=False`: `fn` never reads the replay buffer or
+        the sampler, and is called on `without_replay(state)`, so its program and key
+        do not depend on the allocation (an extended run, whose buffer grew, reuses
+        it). Set `store_programs = False` before the first call on a trainer whose
+        parts you replace (the key cannot see them)."""
+        key = self.program_key(with_capacity=reads_replay)
+        return Program(fn, name, key, "default" if self.store_programs else None)
 
-    def program_key(self) -> dict[str, Any]:
+    def program_key(self, with_capacity: bool = True) -> dict[str, Any]:
         """What the stored programs depend on: the config without the fields that no
         program reads (so a run resumed with another cap or stop rule, or a new base
-        seed, reads the same programs), PER's beta horizon, and the buffer allocation."""
+        seed, reads the same programs), PER's beta horizon, and the buffer allocation
+        (for programs that read the buffer)."""
         config = {k: v for k, v in self.config.to_dict().items() if k not in UNTRACED_FIELDS}
         beta_updates = self.config.beta_updates if self.config.per else None
-        return {"config": config, "beta_updates": beta_updates, "capacity": self.local_capacity}
+        capacity = self.local_capacity if with_capacity else None
+        return {"config": config, "beta_updates": beta_updates, "capacity": capacity}
 
     def train(self, key: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:
         """The whole run: metrics have a leading epoch axis."""
@@ -444,6 +450,18 @@ class Trainer:
 # rule, the base seed (the seeds' keys are arguments), and PER's beta horizon as
 # written (`beta_updates`, what the sampler uses, is keyed instead).
 UNTRACED_FIELDS = ("epochs", "seed", "stop_at_success", "stop_patience", "per_beta_updates")
+
+
+def without_replay(state: TrainState) -> TrainState:
+    """`state` without its replay buffer and sampler state: what the test round and the
+    epoch's end take (`Trainer.program(..., reads_replay=False)`), so that their
+    programs are the same for every buffer allocation."""
+    return state.replace(buffer=None, tree=None)
+
+
+def with_replay(light: TrainState, full: TrainState) -> TrainState:
+    """`light` (a `without_replay` state, updated) with `full`'s buffer and sampler."""
+    return light.replace(buffer=full.buffer, tree=full.tree)
 
 
 def _spec(*axes: str | None) -> P:

@@ -19,10 +19,15 @@ An entry is written by the pre-refactor trainer, not today's: check commit b8a06
 in a worktree and run this script with that worktree first on PYTHONPATH
 (`git worktree add /tmp/b8 b8a06c0 && PYTHONPATH=/tmp/b8 python tests/ddpg_golden.py`).
 
-Both run at XLA's default backend optimisation level, as every run outside the test
-suite does: the file was written there, and a 1-epoch run at another level rounds
-differently and drifts past the test's tolerance (the suite compiles at level 1,
-tests/compile_level.py, so the test runs this script in a process of its own).
+An entry is also kept per XLA backend optimisation level, since a 1-epoch run at
+another level rounds differently and drifts past the test's tolerance. XLA's default
+level (`runs`) is the one every run outside the test suite uses; the suite compiles at
+level 1 (tests/compile_level.py), so where this CPU kind has a level-1 entry
+(`levels["1"]`) the test computes today's numbers in its own process, and otherwise in
+a process of its own at the default level. This script writes the entry of the level
+in XLA_FLAGS:
+
+    XLA_FLAGS=--xla_backend_optimization_level=1 PYTHONPATH=/tmp/b8 python tests/ddpg_golden.py
 """
 
 from __future__ import annotations
@@ -70,6 +75,24 @@ def run(name: str) -> dict:
     return out
 
 
+LEVEL_FLAG = "--xla_backend_optimization_level"
+
+
+def opt_level(xla_flags: str | None = None) -> str | None:
+    """The XLA backend optimisation level that `xla_flags` (default: this process's
+    XLA_FLAGS) sets, as a string; None for XLA's default."""
+    flags = os.environ.get("XLA_FLAGS", "") if xla_flags is None else xla_flags
+    levels = [f.split("=", 1)[1] for f in flags.split() if f.startswith(LEVEL_FLAG + "=")]
+    return levels[-1] if levels else None
+
+
+def entry(cpu: dict, level: str | None) -> dict | None:
+    """A CPU kind's runs at `level` (None: XLA's default), or None if not recorded."""
+    if level is None:
+        return cpu.get("runs")
+    return cpu.get("levels", {}).get(level, {}).get("runs")
+
+
 def cpu_kind() -> str:
     """The CPU's vendor and widest vector extension ("GenuineIntel avx512f",
     "AuthenticAMD avx2"): what decides how XLA's CPU kernels round here."""
@@ -102,11 +125,21 @@ def main() -> None:
     if os.path.exists(PATH):
         with open(PATH) as f:
             data = json.load(f)
-    data["cpus"][cpu_kind()] = {"commit": commit, "runs": {name: run(name) for name in RUNS}}
+    written = {"commit": commit, "runs": {name: run(name) for name in RUNS}}
+    cpu = data["cpus"].setdefault(cpu_kind(), {})
+    level = opt_level()
+    if level is None:
+        cpu.update(written)
+    else:
+        cpu.setdefault("levels", {})[level] = written
     os.makedirs(os.path.dirname(PATH), exist_ok=True)
     with open(PATH, "w") as f:
         json.dump(data, f, indent=1)
-    print(f"wrote {cpu_kind()!r} into {PATH}: numbers of the code at {commit}", file=sys.stderr)
+    print(
+        f"wrote {cpu_kind()!r} level {level or 'default'} into {PATH}: numbers of the code "
+        f"at {commit}",
+        file=sys.stderr,
+    )
 
 
 if __name__ == "__main__":

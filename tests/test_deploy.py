@@ -62,8 +62,9 @@ def test_mjx_trained_policy_solves_gymnasium_fetchreach(reach_run):
     """The policy a run recommends, exported and deployed as its closing summary says:
     the epoch with the best mean MJX test success (chosen without looking at the
     Gymnasium env), seed 0, succeeds in >= 90% of 50 FetchReach-v4 episodes. Not the
-    last epoch's: a 320-episode run can end in a dip (AMD EPYC, 2026-12-18: seed 0
-    tested at 70, 90, 100, 65% after epochs 1-4, and the epoch-4 policy solved 88%)."""
+    last epoch's: a short run can end in a dip (AMD EPYC, 2026-12-18, a 320-episode
+    run on the small schedule: seed 0 tested at 70, 90, 100, 65% after epochs 1-4, and
+    the epoch-4 policy solved 88%)."""
     from sicm_jax.checkpoint import best_epoch
     from sicm_jax.runner import summary
 

@@ -10,6 +10,7 @@ import os
 import subprocess
 import sys
 
+import ddpg_golden as golden
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -248,10 +249,29 @@ def test_method_grammar_learner_defaults_and_errors():
 
 
 # --------------------------------------------------------------- DDPG unchanged
+def _golden_file() -> tuple[str, dict]:
+    with open(GOLDEN_PATH) as f:
+        cpus = json.load(f)["cpus"]
+    kind = golden_cpu_kind()
+    if kind not in cpus:  # numbers round per CPU kind: see tests/ddpg_golden.py
+        pytest.skip(
+            f"no DDPG golden numbers for this CPU kind ({kind!r}; the file has "
+            f"{sorted(cpus)}): write them with the pre-refactor trainer as "
+            "tests/ddpg_golden.py says"
+        )
+    return kind, cpus[kind]
+
+
 @pytest.fixture(scope="module")
 def golden_today():
-    """Today's numbers for the golden runs, from a process that compiles at XLA's default
-    optimisation level, where the file was written (this suite compiles at level 1)."""
+    """(the golden numbers, today's): at this process's XLA optimisation level, computed
+    here, where the file has that level's entry for this CPU kind; otherwise at XLA's
+    default level, where every CPU kind's entry was written, in a process of its own
+    (this suite compiles at level 1)."""
+    _, cpu = _golden_file()
+    here = golden.entry(cpu, golden.opt_level())
+    if here is not None:
+        return here, {name: golden.run(name) for name in sorted(GOLDEN_RUNS)}
     tests = os.path.dirname(os.path.dirname(GOLDEN_PATH))
     env = without_level(dict(os.environ))  # and this checkout's code, not an installed copy:
     paths = [os.path.dirname(tests), *filter(None, env.get("PYTHONPATH", "").split(os.pathsep))]
@@ -264,25 +284,31 @@ def golden_today():
         env=env,
     )
     assert res.returncode == 0, res.stderr[-3000:]
-    return json.loads(res.stdout.strip().splitlines()[-1])
+    return golden.entry(cpu, None), json.loads(res.stdout.strip().splitlines()[-1])
 
 
 @pytest.mark.parametrize("name", sorted(GOLDEN_RUNS))
 def test_ddpg_numbers_unchanged_by_the_learner_refactor(name, golden_today):
-    with open(GOLDEN_PATH) as f:
-        cpus = json.load(f)["cpus"]
-    kind = golden_cpu_kind()
-    if kind not in cpus:  # numbers round per CPU kind: see tests/ddpg_golden.py
-        pytest.skip(
-            f"no DDPG golden numbers for this CPU kind ({kind!r}; the file has "
-            f"{sorted(cpus)}): write them with the pre-refactor trainer as "
-            "tests/ddpg_golden.py says"
-        )
-    want = cpus[kind]["runs"][name]
-    got = golden_today[name]
+    wanted, today = golden_today
+    want, got = wanted[name], today[name]
     assert set(got) == set(want)
     for k in want:
         np.testing.assert_allclose(got[k], want[k], rtol=1e-5, atol=1e-7, err_msg=k)
+
+
+def test_golden_entries_are_kept_per_optimisation_level():
+    """The level read from XLA_FLAGS picks the entry: the default level's `runs`, another
+    level's under `levels`; a level the file lacks has none (then the test runs the
+    default level in a process of its own)."""
+    cpu = {"runs": "default", "levels": {"1": {"runs": "one"}}}
+    assert golden.opt_level("--xla_cpu_use_fusion_emitters=false") is None
+    assert golden.opt_level("--a=1 --xla_backend_optimization_level=1") == "1"
+    assert (
+        golden.opt_level("--xla_backend_optimization_level=2 --xla_backend_optimization_level=0")
+        == "0"
+    )
+    assert golden.entry(cpu, None) == "default" and golden.entry(cpu, "1") == "one"
+    assert golden.entry(cpu, "2") is None and golden.entry({"runs": "d"}, "1") is None
 
 
 # ------------------------------------------------------------------ learning

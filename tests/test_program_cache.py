@@ -198,6 +198,40 @@ def test_config_fields_no_program_reads_leave_the_programs_and_their_key_unchang
     assert modules(a) == modules(b)
 
 
+def test_the_test_round_and_epoch_end_programs_are_the_same_for_every_buffer_allocation():
+    """A run extended to more epochs grows its buffer, so its cycle programs are new; the
+    test round and the epoch's end take the state without the buffer and the sampler
+    (`without_replay`: reading either would fail to trace), so their key and their
+    StableHLO are those of the smaller allocation, and the extension reads them from
+    the trace and compilation caches."""
+    from sicm_jax import preset
+    from sicm_jax.train import Trainer, with_replay, without_replay
+
+    small = Trainer(preset("ddpg_her_per", env="reach", schedule="ci", epochs=1))
+    grown = Trainer(small.config, capacity=2 * small.local_capacity)
+    assert small.program_key() != grown.program_key()
+    assert small.program_key(with_capacity=False) == grown.program_key(with_capacity=False)
+    keys = jax.random.split(jax.random.PRNGKey(0), 1)
+    full = {t: jax.jit(jax.vmap(t.init))(keys) for t in (small, grown)}
+    light = without_replay(full[small])
+    assert light.buffer is None and light.tree is None
+    assert with_replay(light, full[grown]).buffer is full[grown].buffer
+
+    def hlo(fn, *args):
+        return jax.jit(fn).lower(*args).as_text(debug_info=False)
+
+    metrics = {k: jnp.zeros((1, 2)) for k in ("critic_loss", "env_nan_resets", "nan_updates")}
+    tests = {k: jnp.zeros((1, 1)) for k in ("test_success", "test_nan_resets", "episodes")}
+    assert hlo(jax.vmap(small.test), light) == hlo(jax.vmap(grown.test), light)
+    assert hlo(jax.vmap(small.end_epoch), light, metrics, tests) == hlo(
+        jax.vmap(grown.end_epoch), light, metrics, tests
+    )
+    # while a program of the whole state sees the allocation
+    assert hlo(jax.vmap(small.end_epoch), full[small], metrics, tests) != hlo(
+        jax.vmap(grown.end_epoch), full[grown], metrics, tests
+    )
+
+
 def test_a_placed_multi_worker_state_has_the_layout_the_stored_programs_return():
     """A stored program returns its replicated leaves as P(), not P(None); a state
     placed with P(None) (the seed axis) is then another argument signature, and the

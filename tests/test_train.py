@@ -142,12 +142,11 @@ def test_a_test_round_every_test_every_cycles():
 
 @pytest.mark.heavy(seconds=100)
 def test_her_per_sicm_solves_reach_with_seeds_on_two_device_workers(reach_run):
-    """DDPG+HER+PER+S-ICM, the paper's method with everything on, learns Reach in 320
-    episodes (a policy that stays put succeeds in about 2%: a 5 cm ball in Reach's
-    30 cm goal cube). Here (AMD EPYC, 2026-12-18, seeds through lax.map) seeds 0 and 1
-    test at 70/75, 90/100, 100/100 and 65/80% after epochs 1-4: a dip at the end, hence
-    the best of the last two rounds (seed 0's best-epoch policy solves 100% of 50
-    FetchReach-v4 episodes, its last one 88%: tests/test_deploy.py)."""
+    """DDPG+HER+PER+S-ICM, the paper's method with everything on, learns Reach in 192
+    episodes on the ci schedule (a policy that stays put succeeds in about 2%: a 5 cm
+    ball in Reach's 30 cm goal cube). Here (AMD EPYC, 2026-12-18, seeds through
+    lax.map) both seeds tested 100% from epoch 5 (80 episodes) on, with one 7 of 8 at
+    epoch 9; 8 test episodes a round, hence the best of the last two rounds."""
     result, out, _ = reach_run
     rows = result.history
     success = [r["test_success_mean"] for r in rows]
@@ -184,7 +183,8 @@ def test_progress_fn_and_tensorboard_mirror_the_metrics_file(reach_run):
     with open(os.path.join(out, "metrics.jsonl")) as f:
         rows = [json.loads(line) for line in f]
     epochs = range(1, result.config.epochs + 1)
-    assert [e for e, _ in calls] == [r["episodes"] for r in rows] == [80 * k for k in epochs]
+    per_epoch = result.config.n_cycles * result.config.n_envs
+    assert [e for e, _ in calls] == [r["episodes"] for r in rows] == [per_epoch * k for k in epochs]
     assert [row for _, row in calls] == rows == result.history
 
     (events,) = glob.glob(os.path.join(out, "tensorboard", "events.out.tfevents.*"))
