@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from file_order import heaviest_files_first
 
 from envs import parity, reference
 
@@ -190,19 +191,7 @@ def pytest_xdist_auto_num_workers(config) -> int:
     return max(1, min(os.cpu_count() or 1, 4))
 
 
-def _heavy_seconds(item) -> float:
-    mark = item.get_closest_marker("heavy")
-    return float(mark.kwargs.get("seconds", 0)) if mark else 0.0
-
-
 def pytest_collection_modifyitems(config, items) -> None:
-    """Order for `--dist loadfile` (each file runs on one worker, its fixtures and cached
-    programs with it): files by their `heavy` tests' estimated seconds, most first,
-    then the rest as collected, so that no long file starts last and keeps one worker
-    busy after the others are done."""
-    weight: dict = {}
-    first: dict = {}
-    for item in items:
-        weight[item.path] = weight.get(item.path, 0.0) + _heavy_seconds(item)
-        first.setdefault(item.path, len(first))
-    items.sort(key=lambda i: (-weight[i.path], first[i.path]))  # files stay contiguous
+    """Files for `--dist loadfile` (each on one worker, its fixtures and cached programs
+    with it), heaviest first (tests/file_order.py)."""
+    heaviest_files_first(items)

@@ -251,7 +251,7 @@ def outcomes(tmp_path_factory):
     return cases, results, before, _tree_digest(tmp)
 
 
-@pytest.mark.heavy(seconds=42)
+@pytest.mark.heavy(seconds=27)
 def test_there_are_at_least_25_cases(outcomes):
     assert len(outcomes[0]) >= 25
 

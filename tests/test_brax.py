@@ -76,7 +76,7 @@ def test_nan_reset_keeps_the_wrapped_state_structure():
     np.testing.assert_array_equal(out.data.qpos[1], healthy.data.qpos[1])
 
 
-@pytest.mark.heavy(seconds=20)
+@pytest.mark.heavy(seconds=49)
 def test_brax_sac_trains_on_reach():
     from brax.training.agents.sac import train as sac
 

@@ -134,6 +134,7 @@ def _same_policies(a: str, b: str) -> bool:
     return want.keys() == got.keys() and all(np.array_equal(want[k], got[k]) for k in want)
 
 
+@pytest.mark.heavy(seconds=65)
 def test_run_writes_config_metrics_checkpoints_and_policy(uninterrupted):
     out, _ = uninterrupted
     rows = _rows(out)
@@ -179,7 +180,7 @@ def test_run_writes_config_metrics_checkpoints_and_policy(uninterrupted):
     assert kept == {EPOCHS - 1, EPOCHS, best}
 
 
-@pytest.mark.heavy(seconds=60)
+@pytest.mark.heavy(seconds=27)
 def test_crash_mid_epoch_then_resume_equals_uninterrupted(uninterrupted, tmp_path):
     out = str(tmp_path / "crashed")
     # 4 chunks of 1 cycle per epoch: the 6th ends inside epoch 2, before its 1st test round
@@ -241,7 +242,7 @@ def test_changed_config_in_same_out_dir_is_refused(uninterrupted):
     assert _rows(out) == before
 
 
-@pytest.mark.heavy(seconds=90)
+@pytest.mark.heavy(seconds=31)
 def test_stop_at_success_ends_a_valid_resumable_run(uninterrupted, tmp_path):
     """A threshold chosen from the uninterrupted run's own test rounds: the stopped run
     must end at the epoch in which the rule first holds (found here by brute force),

@@ -52,7 +52,7 @@ def _kill_when_running(out: str, rng: np.random.Generator) -> bool:
     return alive
 
 
-@pytest.mark.heavy(seconds=50)
+@pytest.mark.heavy(seconds=2)
 def test_a_finished_run_says_what_it_made(uninterrupted):
     out, stdout = uninterrupted
     assert "test success per seed: final" in stdout and "best" in stdout
@@ -67,7 +67,7 @@ def test_a_finished_run_says_what_it_made(uninterrupted):
     )
 
 
-@pytest.mark.heavy(seconds=71)
+@pytest.mark.heavy(seconds=45)
 def test_ctrl_c_saves_inside_the_epoch_says_how_to_resume_exits_130_and_resumes_there(
     uninterrupted, tmp_path
 ):
@@ -145,7 +145,7 @@ os.execv(sys.argv[2], sys.argv[2:])
 """
 
 
-@pytest.mark.heavy(seconds=71)
+@pytest.mark.heavy(seconds=29)
 def test_a_full_disk_ends_with_one_line_and_the_same_command_resumes(uninterrupted, tmp_path):
     """A disk that fills during the first checkpoint, simulated by a file size limit
     (RLIMIT_FSIZE: writes past it fail with EFBIG, as ENOSPC would): exit code 2 and one
@@ -312,7 +312,7 @@ def test_checkpoints_keep_the_last_k_and_the_best_by_test(tmp_path):
         ckpt.close()
 
 
-@pytest.mark.heavy(seconds=104)
+@pytest.mark.heavy(seconds=37)
 def test_sigkill_at_random_moments_and_mid_write_then_resume_is_exact(uninterrupted, tmp_path):
     out = str(tmp_path / "killed")
     # 1. SIGKILL half-way through the append of epoch 1's metrics line

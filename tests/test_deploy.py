@@ -18,7 +18,7 @@ from blocked_imports import PRELUDE
 from sicm_jax.deploy import FORMAT_VERSION, Policy, PolicyFormatError
 
 
-@pytest.mark.heavy(seconds=54)
+@pytest.mark.heavy(seconds=69)
 def test_policy_matches_the_jax_actor(reach_run):
     result, out, _ = reach_run
     from sicm_jax.runner import load_state

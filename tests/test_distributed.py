@@ -55,7 +55,7 @@ def _own_lines(text: str) -> list[str]:
     return [line for line in text.splitlines() if line.strip() and not line.startswith("[Gloo]")]
 
 
-@pytest.mark.heavy(seconds=230)
+@pytest.mark.heavy(seconds=125)
 def test_two_processes_equal_one_survive_a_lost_process_and_a_sigterm_and_resume_exactly(
     uninterrupted, tmp_path
 ):

@@ -73,6 +73,7 @@ def test_compute_reward_matches_numpy_and_gymnasium(task):
     assert ours.dtype == np.float32
 
 
+@pytest.mark.heavy(seconds=14)
 def test_reset_and_step_are_deterministic_and_pure():
     p = programs("push")
     s1 = p["reset"](keys(4, seed=7))

@@ -288,6 +288,7 @@ def golden_today():
 
 
 @pytest.mark.parametrize("name", sorted(GOLDEN_RUNS))
+@pytest.mark.heavy(seconds=23)
 def test_ddpg_numbers_unchanged_by_the_learner_refactor(name, golden_today):
     wanted, today = golden_today
     want, got = wanted[name], today[name]
@@ -330,7 +331,7 @@ def learner_run(request, tmp_path_factory):
     return run(config, out, quiet=True), out
 
 
-@pytest.mark.heavy(seconds=47)
+@pytest.mark.heavy(seconds=56)
 def test_td3_and_sac_with_her_solve_reach_and_deploy(learner_run):
     """>= 90% test success, and the exported file (numpy runner) acts as the learner's
     deterministic policy (SAC: tanh of its mean head)."""

@@ -38,7 +38,7 @@ def _run(code: str, cache: str) -> subprocess.CompletedProcess:
     )
 
 
-@pytest.mark.heavy(seconds=34)
+@pytest.mark.heavy(seconds=25)
 def test_readme_example_logs_nothing_from_xla_in_either_import_order(tmp_path):
     cache = str(tmp_path / "xla_cache")
     jax_first = EXAMPLE.format(first="jax", second="envs")

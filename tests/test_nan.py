@@ -48,7 +48,7 @@ def poisoned_run():
     return cfg, trainer, state, jax.tree.map(np.asarray, metrics)
 
 
-@pytest.mark.heavy(seconds=22)
+@pytest.mark.heavy(seconds=36)
 def test_nan_events_are_counted_in_the_metrics_line(poisoned_run):
     cfg, _, state, metrics = poisoned_run
     row = epoch_row(jax.tree.map(lambda x: x[None], metrics), 1.0, 1)  # as metrics.jsonl

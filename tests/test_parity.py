@@ -139,6 +139,7 @@ def replay_episodes():
     return get
 
 
+@pytest.mark.heavy(seconds=26)
 def test_one_step_gripper_motion_matches_gymnasium(task, replay_episodes):
     """From every state of FetchX-v4 episodes, one step of ours with the same action
     lands the grip site within ONE_STEP_* of where FetchX-v4 put it."""
@@ -211,7 +212,7 @@ def test_state_from_obs_inverts_the_observation(task, replay_episodes):
     )
 
 
-@pytest.mark.heavy(seconds=15)
+@pytest.mark.heavy(seconds=10)
 def test_scripted_controller_success_rates_match(task):
     """The physics test that matters: a feedback controller solves the task in FetchX-v4
     and in our env at comparable rates (>= 50 seeded episodes each)."""

@@ -160,6 +160,7 @@ def test_a_trainer_resized_to_restore_a_checkpoint_keeps_the_trace_cache_setting
     assert not _saved_allocation(injected, 2 * injected.local_capacity).store_programs
 
 
+@pytest.mark.heavy(seconds=17)
 def test_config_fields_no_program_reads_leave_the_programs_and_their_key_unchanged():
     """Trainers whose configs differ only in `UNTRACED_FIELDS` (another cap, stop rule
     and base seed; PER's beta horizon equal) share one program key, so a resumed or

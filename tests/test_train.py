@@ -57,7 +57,7 @@ def _run_alone(key: int):
     return jax.tree.map(np.asarray, metrics)
 
 
-@pytest.mark.heavy(seconds=40)
+@pytest.mark.heavy(seconds=72)
 def test_the_vmapped_whole_run_reports_every_seed_and_epoch():
     m = _vmapped_run((0, 1))
     assert m["test_success"].shape == (2, EPOCHS)  # [seed, epoch]
@@ -70,7 +70,7 @@ def test_the_vmapped_whole_run_reports_every_seed_and_epoch():
     assert not np.allclose(m["q_mean"][:, 0], m["q_mean"][:, -1])
 
 
-@pytest.mark.heavy(seconds=40)
+@pytest.mark.heavy(seconds=53)
 def test_vmapped_seeds_are_independent_and_match_separate_runs():
     both, other = _vmapped_run((0, 1)), _vmapped_run((7, 1))
     # Changing seed 0 leaves seed 1's run bit-for-bit unchanged: nothing mixes seeds.
@@ -140,7 +140,7 @@ def test_a_test_round_every_test_every_cycles():
     assert int(m["test_nan_resets"].sum()) == 0
 
 
-@pytest.mark.heavy(seconds=100)
+@pytest.mark.heavy(seconds=5)
 def test_her_per_sicm_solves_reach_with_seeds_on_two_device_workers(reach_run):
     """DDPG+HER+PER+S-ICM, the paper's method with everything on, learns Reach in 192
     episodes on the ci schedule (a policy that stays put succeeds in about 2%: a 5 cm
