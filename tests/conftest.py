@@ -114,8 +114,9 @@ def once_per_session(tmp_path_factory, name: str, make):
 # The shared Reach run is the crash tests' reference run (crash_runs.ARGS: Reach's ci
 # schedule, PER + S-ICM, 2 seeds on 2 workers) carried on to REACH_EPOCHS, so it compiles
 # only its cycle programs (its buffer is larger): the test round and the epoch's end are
-# the reference run's, from the suite's compilation cache. It tested 100% for both seeds
-# from epoch 5 (80 episodes; AMD EPYC, 2026-12-18), and its seed 0 and 1 policies after
+# the reference run's, from the suite's compilation cache. In the suite (XLA level 1, AMD
+# EPYC, 2026-12-18) both seeds tested 100% in every epoch from epoch 6 (96 episodes) on;
+# the same run at XLA's default level from epoch 5, and its seed 0 and 1 policies after
 # 24 epochs solved 50 of 50 FetchReach-v4 episodes each.
 REACH_EPOCHS = 12  # x 16 episodes
 

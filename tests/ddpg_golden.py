@@ -23,8 +23,8 @@ An entry is also kept per XLA backend optimisation level, since a 1-epoch run at
 another level rounds differently and drifts past the test's tolerance. XLA's default
 level (`runs`) is the one every run outside the test suite uses; the suite compiles at
 level 1 (tests/compile_level.py), so where this CPU kind has a level-1 entry
-(`levels["1"]`) the test computes today's numbers in its own process, and otherwise in
-a process of its own at the default level. This script writes the entry of the level
+(`levels["1"]`) the test computes today's numbers in the pytest worker itself, and
+otherwise in a process of its own at the default level. This script writes the entry of the level
 in XLA_FLAGS:
 
     XLA_FLAGS=--xla_backend_optimization_level=1 PYTHONPATH=/tmp/b8 python tests/ddpg_golden.py
