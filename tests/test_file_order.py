@@ -8,8 +8,8 @@ from __future__ import annotations
 import os
 import re
 import shlex
-import subprocess
-import sys
+
+from inner_pytest import run_project
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
@@ -52,29 +52,8 @@ def test_the_heaviest_file_runs_first_on_the_workers(tmp_path):
         "PYTHONPATH": os.pathsep.join(filter(None, [HERE, os.environ.get("PYTHONPATH")])),
     }
     env.pop("PYTEST_XDIST_WORKER", None)
-    res = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "pytest",
-            "-q",
-            "-p",
-            "no:cacheprovider",
-            *_addopts(),
-            "-o",
-            "markers=heavy(seconds): test",
-            "-c",
-            os.devnull,
-            "--rootdir",
-            str(tmp_path),
-            str(tmp_path),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        env=env,
-        cwd=tmp_path,
-    )
+    args = [*_addopts(), "-o", "markers=heavy(seconds): test"]
+    res = run_project(tmp_path, args, env)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     files = [line.split("::")[0] for line in out.read_text().split()]
     assert files == ["test_b_heavy.py"] * 2 + ["test_a_many.py"] * 5 + ["test_c_some.py"] * 2

@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
+
+from inner_pytest import run_project
 
 PROBE = """
 import json, os, subprocess, sys
@@ -55,30 +55,7 @@ def test_a_cold_suite_shares_one_new_cache_and_removes_it(tmp_path):
     }
     env.pop("PYTEST_XDIST_WORKER", None)
     env.pop("SICM_COMPILATION_CACHE", None)
-    res = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "pytest",
-            "-q",
-            "-p",
-            "no:cacheprovider",
-            "-n",
-            "2",
-            "--dist",
-            "each",
-            "-c",
-            os.devnull,
-            "--rootdir",
-            str(tmp_path),
-            str(tmp_path),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        env=env,
-        cwd=tmp_path,
-    )
+    res = run_project(tmp_path, ["-n", "2", "--dist", "each"], env)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     lines = [json.loads(line) for line in out.read_text().splitlines()]
     assert sorted(line["worker"] for line in lines) == ["gw0", "gw0", "gw1", "gw1"]
