@@ -363,6 +363,7 @@ def test_non_finite_priorities_never_enter_the_tree():
 # ---------------------------------------------------------------- growing a tree
 
 
+@pytest.mark.heavy(seconds=17)  # the file's cold seconds
 def test_grown_tree_equals_one_allocated_large_from_the_start():
     rng = np.random.default_rng(12)
     idx = rng.integers(0, N_ITEMS, size=(5, B)).astype(np.int32)
