@@ -534,14 +534,12 @@ def run(
                 if r < len(tests):  # this round's test ran before the Ctrl-C
                     continue
                 with compiling("test"):
-                    light, test = test_fn(without_replay(state))
-                    state = with_replay(light, state)
+                    state, test = _without_replay_call(test_fn, state)
                 tests.append(test)
             cycles = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=1), *parts)
             tests = jax.tree.map(lambda *xs: jnp.stack(xs, axis=1), *tests)  # [seed, round]
             with compiling("end_epoch"):
-                light, metrics = end_fn(without_replay(state), cycles, tests)
-                state = with_replay(light, state)
+                state, metrics = _without_replay_call(end_fn, state, cycles, tests)
             metrics = jax.tree.map(np.asarray, metrics)
             row = epoch_row(metrics, wall0 + time.perf_counter() - t0, config.seeds)
             # env steps of this epoch's training episodes, all seeds, per second of wall time
@@ -608,6 +606,13 @@ def run(
         milestones["programs_traced"] = program_cache.traced_count()
         _write_atomic(os.environ[TIMINGS_ENV], json.dumps(milestones))
     return result
+
+
+def _without_replay_call(program, state: TrainState, *args):
+    """`program` (made with `reads_replay=False`) on `state` without its replay buffer,
+    its returned state given the buffer back: (state, metrics)."""
+    light, metrics = program(without_replay(state), *args)
+    return with_replay(light, state), metrics
 
 
 def summary(result: RunResult) -> str:

@@ -16,9 +16,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from compile_level import without_level
-from ddpg_golden import PATH as GOLDEN_PATH
-from ddpg_golden import RUNS as GOLDEN_RUNS
-from ddpg_golden import cpu_kind as golden_cpu_kind
 from handwritten import adam_step, adam_tree, batch, mlp
 
 from sicm_jax.config import LEARNER_DEFAULTS, METHODS, TrainConfig, preset
@@ -249,17 +246,18 @@ def test_method_grammar_learner_defaults_and_errors():
 
 
 # --------------------------------------------------------------- DDPG unchanged
-def _golden_file() -> tuple[str, dict]:
-    with open(GOLDEN_PATH) as f:
+def _golden_cpu() -> dict:
+    """This CPU kind's entries in the golden file (skips if it has none)."""
+    with open(golden.PATH) as f:
         cpus = json.load(f)["cpus"]
-    kind = golden_cpu_kind()
+    kind = golden.cpu_kind()
     if kind not in cpus:  # numbers round per CPU kind: see tests/ddpg_golden.py
         pytest.skip(
             f"no DDPG golden numbers for this CPU kind ({kind!r}; the file has "
             f"{sorted(cpus)}): write them with the pre-refactor trainer as "
             "tests/ddpg_golden.py says"
         )
-    return kind, cpus[kind]
+    return cpus[kind]
 
 
 @pytest.fixture(scope="module")
@@ -268,11 +266,11 @@ def golden_today():
     here, where the file has that level's entry for this CPU kind; otherwise at XLA's
     default level, where every CPU kind's entry was written, in a process of its own
     (this suite compiles at level 1)."""
-    _, cpu = _golden_file()
+    cpu = _golden_cpu()
     here = golden.entry(cpu, golden.opt_level())
     if here is not None:
-        return here, {name: golden.run(name) for name in sorted(GOLDEN_RUNS)}
-    tests = os.path.dirname(os.path.dirname(GOLDEN_PATH))
+        return here, {name: golden.run(name) for name in sorted(golden.RUNS)}
+    tests = os.path.dirname(os.path.dirname(golden.PATH))
     env = without_level(dict(os.environ))  # and this checkout's code, not an installed copy:
     paths = [os.path.dirname(tests), *filter(None, env.get("PYTHONPATH", "").split(os.pathsep))]
     env["PYTHONPATH"] = os.pathsep.join(paths)
@@ -287,7 +285,7 @@ def golden_today():
     return golden.entry(cpu, None), json.loads(res.stdout.strip().splitlines()[-1])
 
 
-@pytest.mark.parametrize("name", sorted(GOLDEN_RUNS))
+@pytest.mark.parametrize("name", sorted(golden.RUNS))
 @pytest.mark.heavy(seconds=23)
 def test_ddpg_numbers_unchanged_by_the_learner_refactor(name, golden_today):
     wanted, today = golden_today
