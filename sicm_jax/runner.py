@@ -70,6 +70,7 @@ class RunResult:
     history: list[dict[str, Any]]
     policies: list[str]
     stopped: str | None = None  # why a run with stop_at_success ended
+    checkpoints_lost: bool = False  # finished before, its checkpoints no longer on disk
 
 
 def _saved_config(out_dir: str) -> TrainConfig | None:
@@ -336,6 +337,45 @@ def load_state(trainer: Trainer, out_dir: str, epoch: int | None = None) -> tupl
         ckpt.close()
 
 
+def _finished_without_checkpoints(
+    out_dir: str, config: TrainConfig, metrics_path: str, start: int
+) -> RunResult | None:
+    """A run whose metrics.jsonl goes on past its latest checkpoint by more than the one
+    epoch a crash while saving can leave (checkpoints are saved synchronously, right
+    after each metrics line) has lost its checkpoints: a fresh clone of a repository
+    that commits the logs but not the checkpoints, or a deleted folder. Resuming would
+    drop those epochs and train them again, so: a run the log shows finished (its
+    planned epochs, or stopped at its threshold) is returned as it is, nothing rewritten;
+    an unfinished one is refused, with what to do. None when the checkpoints are there."""
+    recorded = _read_history(metrics_path, sys.maxsize, verbose=False)
+    if not recorded or recorded[-1]["epoch"] <= start + 1:
+        return None
+    config = pin_start(config, out_dir, resuming=True)
+    _check_same_run(out_dir, config)
+    last = recorded[-1]["epoch"]
+    stopped = recorded[-1].get("stopped") or stop_reason(recorded, config)
+    where = f"its checkpoints stop at epoch {start}" if start else "it has no checkpoints"
+    if stopped or last >= config.epochs:
+        policies = [
+            os.path.join(out_dir, f"policy_seed{config.seed + k}") for k in range(config.seeds)
+        ]
+        policies = [p for p in policies if os.path.exists(p + ".npz")]
+        return RunResult(
+            out_dir=out_dir,
+            config=config,
+            history=recorded,
+            policies=policies,
+            stopped=stopped,
+            checkpoints_lost=True,
+        )
+    raise ValueError(
+        f"{metrics_path} records epochs up to {last} but {where} (checkpoints are not "
+        f"kept in git: a fresh clone, or a deleted folder), so the run cannot resume and "
+        f"going on would train those epochs again over their log; to start it again, "
+        f"move {out_dir} (or its metrics.jsonl) away"
+    )
+
+
 def stop_reason(history: list[dict[str, Any]], config: TrainConfig) -> str | None:
     """Why the run should stop now (stop_at_success held for stop_patience consecutive
     test rounds), or None."""
@@ -388,6 +428,17 @@ def run(
         raise ValueError(f"out_dir {out_dir} is not writable")
     ckpt = Checkpointer(os.path.join(out_dir, "checkpoints"), keep=keep_checkpoints)
     start = ckpt.latest_epoch() or 0
+    metrics_path = os.path.join(out_dir, "metrics.jsonl")
+    try:
+        finished = _finished_without_checkpoints(out_dir, config, metrics_path, start)
+    except ValueError:
+        ckpt.close()
+        raise
+    if finished is not None:
+        ckpt.close()
+        if primary:
+            print(summary(finished))
+        return finished
     config = pin_start(config, out_dir, resuming=start > 0)
     partial = PartialEpoch(os.path.join(out_dir, "partial_epoch"))
     try:
@@ -399,7 +450,6 @@ def run(
     except ValueError:
         ckpt.close()
         raise
-    metrics_path = os.path.join(out_dir, "metrics.jsonl")
     history = _read_history(metrics_path, start, verbose=primary)
     distributed.barrier("read the run directory")  # before process 0 rewrites it
     if primary:
@@ -627,6 +677,12 @@ def summary(result: RunResult) -> str:
     # the later epoch of a tie, as the checkpoint kept as best (checkpoint.best_epoch)
     best_at = len(curves) - np.argmax(curves[::-1] == best, axis=0)
     kept = best_epoch(result.history)
+    checkpoints = (
+        "none on disk (the run finished before; its log and policies are all that is here)"
+        if result.checkpoints_lost
+        else f"{os.path.join(out, 'checkpoints')} (the last ones and epoch {kept}, the best "
+        f"by mean test success: python -m sicm_jax.export {out} --epoch {kept})"
+    )
     lines = [
         f"{c.env} {c.method} seeds={c.seeds}: epoch {last['epoch']}, test success "
         f"{last['test_success_mean']:.3f} ({out})"
@@ -635,9 +691,7 @@ def summary(result: RunResult) -> str:
         + " ".join(f"{v:.2f}" for v in final)
         + "; best "
         + " ".join(f"{v:.2f} (epoch {e})" for v, e in zip(best, best_at)),
-        f"  metrics: {os.path.join(out, 'metrics.jsonl')}; checkpoints: "
-        f"{os.path.join(out, 'checkpoints')} (the last ones and epoch {kept}, the best by "
-        f"mean test success: python -m sicm_jax.export {out} --epoch {kept})",
+        f"  metrics: {os.path.join(out, 'metrics.jsonl')}; checkpoints: {checkpoints}",
     ]
     if result.policies:
         lines.append("  policies: " + ", ".join(p + ".npz/.json" for p in result.policies))

@@ -280,6 +280,50 @@ def test_a_run_refuses_to_resume_on_other_env_physics(uninterrupted, tmp_path):
         assert json.load(f) == record
 
 
+def test_a_run_whose_checkpoints_are_gone_keeps_its_log(uninterrupted, tmp_path, capsys):
+    """Checkpoints are not committed with a run's log, so a fresh clone has metrics.jsonl
+    and policies but no checkpoints/. A finished run there is reported as it is, nothing
+    rewritten (it used to start again from epoch 1 and cut its log to the new epochs); an
+    unfinished one is refused with a reason that says what to do, nothing rewritten."""
+    from crash_runs import ARGS
+
+    from sicm_jax.run import parse
+    from sicm_jax.runner import run
+
+    config, _ = parse(ARGS)
+
+    def copy_without_checkpoints(name: str) -> str:
+        out = str(tmp_path / name)
+        shutil.copytree(uninterrupted[0], out, ignore=shutil.ignore_patterns("checkpoints"))
+        return out
+
+    def contents(out: str) -> dict[str, bytes]:
+        names = [n for n in sorted(os.listdir(out)) if os.path.isfile(os.path.join(out, n))]
+        return {n: open(os.path.join(out, n), "rb").read() for n in names}
+
+    finished = copy_without_checkpoints("finished")
+    before = contents(finished)
+    result = run(config, finished, quiet=True)
+    assert contents(finished) == before
+    assert result.checkpoints_lost and [r["epoch"] for r in result.history] == [1, 2, 3, 4]
+    assert result.policies == [os.path.join(finished, f"policy_seed{k}") for k in (0, 1)]
+    printed = capsys.readouterr().out
+    assert "epoch 4" in printed and "none on disk" in printed and "sicm_jax.deploy" in printed
+
+    unfinished = copy_without_checkpoints("unfinished")
+    path = os.path.join(unfinished, "metrics.jsonl")
+    with open(path) as f:
+        rows = f.readlines()
+    assert len(rows) == 4
+    with open(path, "w") as f:
+        f.writelines(rows[:3])
+    before = contents(unfinished)
+    with pytest.raises(ValueError, match="epochs up to 3 but it has no checkpoints") as refused:
+        run(config, unfinished, quiet=True)
+    assert "cannot resume" in str(refused.value) and "move" in str(refused.value)
+    assert contents(unfinished) == before
+
+
 def _kept_the_last_and_the_best(out: str) -> None:
     """After the kills and resumes: epochs 3, 4 (keep_checkpoints=2) and the best."""
     rows = metric_rows(out)
