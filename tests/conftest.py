@@ -112,21 +112,36 @@ def once_per_session(tmp_path_factory, name: str, make):
 
 
 # The shared Reach run is the crash tests' reference run (crash_runs.ARGS: Reach's ci
-# schedule, PER + S-ICM, 2 seeds on 2 workers) carried on to REACH_EPOCHS, so it compiles
-# only its cycle programs (its buffer is larger): the test round and the epoch's end are
-# the reference run's, from the suite's compilation cache. In the suite (XLA level 1, AMD
-# EPYC, 2026-12-18) both seeds tested 100% in every epoch from epoch 6 (96 episodes) on;
-# the same run at XLA's default level from epoch 5, and its seed 0 and 1 policies after
-# 24 epochs solved 50 of 50 FetchReach-v4 episodes each.
+# schedule, PER + S-ICM, 2 seeds on 2 workers, 4 epochs), copied and carried on to
+# REACH_EPOCHS, as a user extends a run: its first 4 epochs are the reference run's own,
+# PER's beta horizon stays the 4 epochs planned at its start, and it compiles only its
+# cycle program again (its buffer grows); the test round and the epoch's end are the
+# reference run's, from the suite's compilation cache. The copy carries a crash's
+# debris, which the resume must ignore (tests/test_cli.py): a save of epoch 5 that died
+# half-way and a metrics line for epoch 5 written before it.
 REACH_EPOCHS = 12  # x 16 episodes
+DEBRIS = "5.orbax-checkpoint-tmp-1234567"  # orbax's temporary directory of a save
+DEBRIS_SUCCESS = [-1.0, -1.0]  # the epoch-5 line's test success, never a real one
 
 
-def _reach_run(out: str):
+def _reach_run(reference: str, out: str):
+    import json
+    import shutil
+
     from crash_runs import ARGS
 
     from sicm_jax.run import parse
     from sicm_jax.runner import run
 
+    shutil.copytree(reference, out)
+    junk = os.path.join(out, "checkpoints", DEBRIS)
+    os.makedirs(junk)
+    with open(os.path.join(junk, "garbage"), "w") as f:
+        f.write("not a checkpoint")
+    with open(os.path.join(out, "metrics.jsonl")) as f:
+        last = json.loads(f.read().splitlines()[-1])
+    with open(os.path.join(out, "metrics.jsonl"), "a") as f:
+        f.write(json.dumps({**last, "epoch": 5, "test_success": DEBRIS_SUCCESS}) + "\n")
     args = [a for a in ARGS if not a.startswith("epochs=")]
     config, options = parse([*args, f"epochs={REACH_EPOCHS}"])
     calls = []
@@ -142,12 +157,13 @@ def _reach_run(out: str):
 
 
 @pytest.fixture(scope="session")
-def reach_run(tmp_path_factory):
-    """One CLI-equivalent DDPG+HER+PER+S-ICM run on Reach (crash_runs.ARGS for
+def reach_run(tmp_path_factory, uninterrupted):
+    """One CLI-equivalent DDPG+HER+PER+S-ICM run on Reach (crash_runs.ARGS carried on to
     REACH_EPOCHS: 2 seeds vmapped, 2 device workers, 16 episodes an epoch), with
     TensorBoard events and a progress_fn recording its calls, shared by the learning,
-    logging, export and deployment tests: (result, out, calls)."""
-    return once_per_session(tmp_path_factory, "reach_run", _reach_run)
+    logging, export, deployment and extension tests: (result, out, calls)."""
+    make = functools.partial(_reach_run, uninterrupted[0])
+    return once_per_session(tmp_path_factory, "reach_run", make)
 
 
 def _uninterrupted(out: str):

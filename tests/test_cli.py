@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 
@@ -193,43 +192,39 @@ def test_crash_mid_epoch_then_resume_equals_uninterrupted(uninterrupted, tmp_pat
     assert _same_policies(out, uninterrupted[0])
 
 
-@pytest.mark.heavy(seconds=40)
-def test_half_written_checkpoint_is_ignored(uninterrupted, tmp_path):
+def test_an_extended_run_ignores_a_half_written_save_and_keeps_its_epochs(reach_run, uninterrupted):
+    """The shared Reach run is the reference run (4 epochs) extended to REACH_EPOCHS over
+    a crash's debris (conftest): a half-written save of epoch 5 and a metrics line for
+    epoch 5 written before the crash. The resume ignores both (epoch 5 trained again),
+    keeps the 4 epochs already run, keeps PER's beta horizon fixed at the start (4
+    epochs of updates, so beta is 1 from epoch 5 on), and grows the replay buffer from
+    the 4 x 16 episodes it was allocated for to REACH_EPOCHS x 16."""
+    from conftest import DEBRIS_SUCCESS, REACH_EPOCHS
+
+    from sicm_jax.checkpoint import Checkpointer
+
+    result, out, _ = reach_run
     whole = uninterrupted[0]
-    out = str(tmp_path / "extended")
-    shutil.copytree(whole, out)
-    # A save of epoch 5 that died half-way: orbax's temporary directory with junk in it.
-    junk = os.path.join(out, "checkpoints", "5.orbax-checkpoint-tmp-1234567")
-    os.makedirs(junk)
-    with open(os.path.join(junk, "garbage"), "w") as f:
-        f.write("not a checkpoint")
-    # ...and a metrics line for epoch 5 written before the crash.
-    with open(os.path.join(out, "metrics.jsonl"), "a") as f:
-        f.write(json.dumps({**_rows(out)[-1], "epoch": 5, "test_success": [-1.0, -1.0]}) + "\n")
-    args = [a for a in ARGS if not a.startswith("epochs=")]
-    res = cli(*args, "epochs=5", f"out_dir={out}")
-    assert res.returncode == 0, res.stderr[-3000:]
     rows = _rows(out)
-    assert [r["epoch"] for r in rows] == [1, 2, 3, 4, 5]
-    assert rows[-1]["test_success"] != [-1.0, -1.0]
-    assert "5" in os.listdir(os.path.join(out, "checkpoints"))
-    # Extending keeps the already-run epochs and the beta schedule fixed at the start
-    # (4 epochs of updates: the same as a run started with epochs=4, so beta is 1 in epoch
-    # 5); the replay buffer, allocated for the 4 x 16 episodes, has grown to 5 x 16.
+    assert [r["epoch"] for r in rows] == list(range(1, REACH_EPOCHS + 1))
+    assert rows[4]["test_success"] != DEBRIS_SUCCESS
     assert [_strip(r) for r in rows[:4]] == [_strip(r) for r in _rows(whole)]
     with open(os.path.join(out, "config.json")) as f:
         cfg = json.load(f)
-    assert cfg["epochs"] == 5 and cfg["per_beta_updates"] == EPOCHS * CYCLES * BATCHES
-    np.testing.assert_allclose([r["per_beta"][0] for r in rows], _beta_means(5), rtol=1e-5)
-    assert rows[-1]["per_beta"] == [1.0, 1.0]
-    from sicm_jax.checkpoint import Checkpointer
-
-    ckpt = Checkpointer(os.path.join(out, "checkpoints"))
-    try:  # episode slots per worker
-        assert ckpt.buffer_capacity(4) == 4 * CYCLES * ENVS // WORKERS
-        assert ckpt.buffer_capacity(5) == 5 * CYCLES * ENVS // WORKERS
-    finally:
-        ckpt.close()
+    assert cfg["epochs"] == REACH_EPOCHS and cfg["per_beta_updates"] == EPOCHS * CYCLES * BATCHES
+    np.testing.assert_allclose(
+        [r["per_beta"][0] for r in rows], _beta_means(REACH_EPOCHS), rtol=1e-5
+    )
+    assert all(r["per_beta"] == [1.0, 1.0] for r in rows[4:])
+    assert REACH_EPOCHS in [
+        int(d) for d in os.listdir(os.path.join(out, "checkpoints")) if d.isdigit()
+    ]
+    for run_dir, epoch, epochs in ((whole, EPOCHS, EPOCHS), (out, REACH_EPOCHS, REACH_EPOCHS)):
+        ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"))
+        try:  # episode slots per worker
+            assert ckpt.buffer_capacity(epoch) == epochs * CYCLES * ENVS // WORKERS
+        finally:
+            ckpt.close()
 
 
 def test_changed_config_in_same_out_dir_is_refused(uninterrupted):

@@ -144,9 +144,10 @@ def test_a_test_round_every_test_every_cycles():
 def test_her_per_sicm_solves_reach_with_seeds_on_two_device_workers(reach_run):
     """DDPG+HER+PER+S-ICM, the paper's method with everything on, learns Reach in 192
     episodes on the ci schedule (a policy that stays put succeeds in about 2%: a 5 cm
-    ball in Reach's 30 cm goal cube). In the suite (AMD EPYC, 2026-12-18, seeds through
-    lax.map) both seeds tested 100% in every epoch from epoch 6 (96 episodes) on; with
-    8 test episodes a round, one miss is 87.5%, hence the best of the last two rounds."""
+    ball in Reach's 30 cm goal cube). In the suite (AMD EPYC, 2026-12-21: the reference
+    run's 4 epochs extended, PER's beta 1 from epoch 5) both seeds tested 100% at every
+    epoch's end from epoch 8 (128 episodes) on, one round of 87.5% in epoch 10 aside;
+    with 8 test episodes a round, one miss is 87.5%, hence the best of the last two."""
     result, out, _ = reach_run
     rows = result.history
     success = [r["test_success_mean"] for r in rows]
