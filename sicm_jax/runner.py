@@ -337,6 +337,11 @@ def load_state(trainer: Trainer, out_dir: str, epoch: int | None = None) -> tupl
         ckpt.close()
 
 
+def policy_path(out_dir: str, seed: int) -> str:
+    """Where a run exports a seed's policy (`.npz` and `.json` beside each other)."""
+    return os.path.join(out_dir, f"policy_seed{seed}")
+
+
 def _finished_without_checkpoints(
     out_dir: str, config: TrainConfig, metrics_path: str, start: int
 ) -> RunResult | None:
@@ -356,9 +361,7 @@ def _finished_without_checkpoints(
     stopped = recorded[-1].get("stopped") or stop_reason(recorded, config)
     where = f"its checkpoints stop at epoch {start}" if start else "it has no checkpoints"
     if stopped or last >= config.epochs:
-        policies = [
-            os.path.join(out_dir, f"policy_seed{config.seed + k}") for k in range(config.seeds)
-        ]
+        policies = [policy_path(out_dir, config.seed + k) for k in range(config.seeds)]
         policies = [p for p in policies if os.path.exists(p + ".npz")]
         return RunResult(
             out_dir=out_dir,
@@ -641,7 +644,7 @@ def run(
         # same in every process
         host = jax.tree.map(np.asarray, state.replace(buffer=None, tree=None))
         for k in range(config.seeds):
-            path = os.path.join(out_dir, f"policy_seed{config.seed + k}")
+            path = policy_path(out_dir, config.seed + k)
             if primary:
                 seed_state = jax.tree.map(lambda x, k=k: x[k], host)
                 export.write(path, trainer.policy_params(seed_state), config, trainer.env)

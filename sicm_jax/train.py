@@ -13,7 +13,9 @@ programs take their seeds through `over_seeds` (one after another on the CPU).
 With `n_workers > 1` each host device is one worker of the original MPI code: its own
 envs, buffer and sum-tree; gradients and normaliser statistics are averaged across
 devices, so parameters stay identical everywhere. The devices may belong to several
-processes (`sicm_jax.distributed`): the same program over a global mesh.
+processes (`sicm_jax.distributed`): the same program over a global mesh. Where the
+state lives on the devices, and the wrapping of a one-worker cycle over them, is
+`sicm_jax.sharding`'s.
 """
 
 from __future__ import annotations
@@ -25,14 +27,12 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from flax import struct
-from jax.sharding import PartitionSpec as P
 
 import envs
 from envs import parallel
 from sicm_jax import buffer as buffer_lib
-from sicm_jax import her, learners, per, samplers
+from sicm_jax import her, learners, per, samplers, sharding
 from sicm_jax import normalizer as norm
 from sicm_jax.config import TrainConfig
 from sicm_jax.icm import SICM, ICMState
@@ -59,26 +59,6 @@ class TrainState:
     episodes: jax.Array
     env_nan_resets: jax.Array
     nan_updates: jax.Array
-
-
-def _state_specs(state: TrainState) -> TrainState:
-    """shard_map specs: per-worker buffers are split over devices, the rest replicated."""
-    rep = lambda x: jax.tree.map(lambda _: P(), x)  # noqa: E731
-    wrk = lambda x: jax.tree.map(lambda _: P(AXIS), x)  # noqa: E731
-    return TrainState(
-        learner=rep(state.learner),
-        icm=rep(state.icm),
-        obs_norm=rep(state.obs_norm),
-        goal_norm=rep(state.goal_norm),
-        buffer=wrk(state.buffer),
-        tree=wrk(state.tree),
-        key=P(),
-        epoch=P(),
-        updates=P(),
-        episodes=P(),
-        env_nan_resets=P(),
-        nan_updates=P(),
-    )
 
 
 class Trainer:
@@ -125,42 +105,11 @@ class Trainer:
             else None
         )
         self._axis = AXIS if sharded else None
-        if sharded:
-            m = parallel.mesh(self.n_workers)
-            self._cycle = self._sharded(self._cycle_local, m)
-            self._test = self._sharded(self._test_local, m)
-        else:
-            self._cycle = self._unsharded(self._cycle_local)
-            self._test = self._unsharded(self._test_local)
-
-    # ------------------------------------------------------------- plumbing
-    def _sharded(self, fn: Callable, mesh) -> Callable:
-        def run(state: TrainState):
-            specs = _state_specs(state)
-
-            def local(s: TrainState):
-                s = s.replace(buffer=_squeeze(s.buffer), tree=_squeeze(s.tree))
-                s, metrics = fn(s)
-                return s.replace(buffer=_unsqueeze(s.buffer), tree=_unsqueeze(s.tree)), metrics
-
-            return jax.shard_map(
-                local, mesh=mesh, in_specs=(specs,), out_specs=(specs, P()), check_vma=False
-            )(state)
-
-        return run
-
-    def _unsharded(self, fn: Callable) -> Callable:
-        def run(state: TrainState):
-            s = state.replace(buffer=_squeeze(state.buffer), tree=_squeeze(state.tree))
-            s, metrics = fn(s)
-            return s.replace(buffer=_unsqueeze(s.buffer), tree=_unsqueeze(s.tree)), metrics
-
-        return run
+        self._cycle = sharding.over_workers(self._cycle_local, self.n_workers, sharded)
+        self._test = sharding.over_workers(self._test_local, self.n_workers, sharded)
 
     def _worker_key(self, key: jax.Array) -> jax.Array:
-        if self._axis is None:
-            return key
-        return jax.random.fold_in(key, jax.lax.axis_index(self._axis))
+        return sharding.worker_key(key, self._axis)
 
     # --------------------------------------------------------------- inputs
     def obs_goal(self, state: TrainState, obs: jax.Array, goal: jax.Array) -> jax.Array:
@@ -387,19 +336,14 @@ class Trainer:
         so that the first call of a jitted `epoch` compiles once, not twice."""
         if self._axis is None:
             return state
-        mesh = parallel.mesh(self.n_workers)
-        lead = (None,) if seed_axis else ()
-        specs = _state_specs(state)
-        shard = lambda spec: jax.sharding.NamedSharding(mesh, _spec(*lead, *spec))  # noqa: E731
-        return jax.tree.map(lambda x, spec: _put(x, shard(spec)), state, specs)
+        return sharding.place(state, self.n_workers, seed_axis)
 
     def replicate(self, tree: Any) -> Any:
         """Host values (e.g. metrics read back from disk) as arrays replicated over the
         workers' mesh, so they mix with the run's own outputs, also across processes."""
         if self._axis is None:
             return tree
-        rep = jax.sharding.NamedSharding(parallel.mesh(self.n_workers), P())
-        return jax.tree.map(lambda x: _put(x, rep), tree)
+        return sharding.replicate(tree, self.n_workers)
 
     def init_seeds(self) -> TrainState:
         """Initial states of all the config's seeds, stacked on a leading seed axis and
@@ -462,33 +406,6 @@ def without_replay(state: TrainState) -> TrainState:
 def with_replay(light: TrainState, full: TrainState) -> TrainState:
     """`light` (a `without_replay` state, updated) with `full`'s buffer and sampler."""
     return light.replace(buffer=full.buffer, tree=full.tree)
-
-
-def _spec(*axes: str | None) -> P:
-    """P(*axes) without trailing Nones. P(None) and P() lay an array out alike, but a
-    program's outputs carry the short form: a state placed with the long one is another
-    argument signature, so a stored program would be traced, exported and read from the
-    compilation cache a second time for its own outputs."""
-    axes_list = list(axes)
-    while axes_list and axes_list[-1] is None:
-        axes_list.pop()
-    return P(*axes_list)
-
-
-def _put(x: Any, sharding: jax.sharding.Sharding) -> jax.Array:
-    """device_put that also works across processes: a value computed by this process
-    alone (identical in every process, e.g. the initial state) goes from the host."""
-    if jax.process_count() > 1 and (not isinstance(x, jax.Array) or x.is_fully_addressable):
-        x = np.asarray(x)
-    return jax.device_put(x, sharding)
-
-
-def _squeeze(tree):
-    return jax.tree.map(lambda x: x[0], tree)
-
-
-def _unsqueeze(tree):
-    return jax.tree.map(lambda x: x[None], tree)
 
 
 def seed_batching(how: str | None = None) -> str:
