@@ -372,10 +372,10 @@ def _finished_without_checkpoints(
             checkpoints_lost=True,
         )
     raise ValueError(
-        f"{metrics_path} records epochs up to {last} but {where} (checkpoints are not "
-        f"kept in git: a fresh clone, or a deleted folder), so the run cannot resume and "
-        f"going on would train those epochs again over their log; to start it again, "
-        f"move {out_dir} (or its metrics.jsonl) away"
+        f"{metrics_path} records epochs up to {last} but {where} (a copy of the logs "
+        f"without the checkpoints, such as a fresh clone, or a deleted folder), so the run "
+        f"cannot resume and going on would train those epochs again over their log; to "
+        f"start it again, move {out_dir} (or its metrics.jsonl) away"
     )
 
 

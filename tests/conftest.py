@@ -159,7 +159,7 @@ def _reach_run(reference: str, out: str):
 @pytest.fixture(scope="session")
 def reach_run(tmp_path_factory, uninterrupted):
     """One CLI-equivalent DDPG+HER+PER+S-ICM run on Reach (crash_runs.ARGS carried on to
-    REACH_EPOCHS: 2 seeds vmapped, 2 device workers, 16 episodes an epoch), with
+    REACH_EPOCHS: 2 seeds, 2 device workers, 16 episodes an epoch), with
     TensorBoard events and a progress_fn recording its calls, shared by the learning,
     logging, export, deployment and extension tests: (result, out, calls)."""
     make = functools.partial(_reach_run, uninterrupted[0])
