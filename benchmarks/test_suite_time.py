@@ -13,6 +13,7 @@ subprocesses' time goes).
     python benchmarks/test_suite_time.py --cache warm    # a cold start, then warm: the same new cache
     python benchmarks/test_suite_time.py --cache none
     python benchmarks/test_suite_time.py --workers 0     # in one process, no pytest-xdist
+    python benchmarks/test_suite_time.py --cache none --tests tests/test_parity.py --out X.json
 
 The README's command runs pytest-xdist workers (`-n auto`: one per core, at most 4;
 tests/conftest.py schedules them); `--workers N` passes `-n N` instead.
@@ -325,6 +326,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cache", choices=["as-is", "empty", "warm", "none"], default="as-is")
     p.add_argument("--workers", default=None, help="pytest -n: a count, or auto (the default)")
     p.add_argument(
+        "--tests",
+        nargs="+",
+        default=[],
+        metavar="PATH",
+        help="only these test files or node ids (to compare two versions of a few files)",
+    )
+    p.add_argument(
         "--out",
         default=None,
         help="default benchmarks/results/test_suite_{cache}[_n{workers}].json "
@@ -337,7 +345,10 @@ def main(argv: list[str] | None = None) -> int:
         default = os.path.join(ROOT, "benchmarks", "results", f"test_suite_{name}.json")
         return args.out if args.out and cache == args.cache else default
 
-    workers = [] if args.workers is None else ["-n", args.workers]
+    workers = ([] if args.workers is None else ["-n", args.workers]) + args.tests
+    missing = [t for t in args.tests if not os.path.exists(os.path.join(ROOT, t.split("::")[0]))]
+    if missing:
+        p.error(f"no such test file under {ROOT}: {', '.join(missing)}")
     name = args.workers or f"auto: {max(1, min(os.cpu_count() or 1, 4))}"
     with tempfile.TemporaryDirectory() as tmp:
         env = suite_env(args.cache, os.environ, tmp)

@@ -212,6 +212,11 @@ def _build_cases(tmp: str) -> list[tuple[str, list[str], str]]:
             [sys.executable, "benchmarks/table1.py", "--envs", "slide"],
             "invalid choice: 'slide'",
         ),
+        (
+            "benchmark-missing-test-file",
+            [sys.executable, "benchmarks/test_suite_time.py", "--tests", "tests/no_such.py"],
+            "no such test file",
+        ),
         *[
             (
                 f"benchmark-{name[:-3]}-unknown-flag",
