@@ -76,6 +76,18 @@ def keys(n: int, seed: int = 0) -> jax.Array:
     return jax.random.split(jax.random.PRNGKey(seed), n)
 
 
+def reset_many(task: str, ks: jax.Array):
+    """`vmap(env.reset)` of any number of keys through one compiled program per task,
+    N_REPLAY keys a call (a short last call padded with repeats): each reset batch size
+    is a program of its own (trace, lower, compile), and every key's state is its own
+    whatever batch it is reset in."""
+    n = ks.shape[0]
+    ks = ks[np.arange(-(-n // N_REPLAY) * N_REPLAY) % n]
+    reset = programs(task)["reset"]
+    parts = [reset(ks[i : i + N_REPLAY]) for i in range(0, ks.shape[0], N_REPLAY)]
+    return jax.tree.map(lambda *xs: jnp.concatenate(xs)[:n], *parts)
+
+
 def states_from_stock(task: str, episodes: list[dict]):
     """Our initial states with the goal and object position of stock episodes."""
     goals = jnp.asarray(np.stack([e["desired_goal"][0] for e in episodes]))

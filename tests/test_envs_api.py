@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import env_for, keys, programs, stock_for
+from conftest import env_for, keys, programs, reset_many, stock_for
 
 import envs
 
@@ -76,9 +76,9 @@ def test_compute_reward_matches_numpy_and_gymnasium(task):
 @pytest.mark.heavy(seconds=14)
 def test_reset_and_step_are_deterministic_and_pure():
     p = programs("push")
-    s1 = p["reset"](keys(4, seed=7))
-    s2 = p["reset"](keys(4, seed=7))
-    s3 = p["reset"](keys(4, seed=8))
+    s1 = reset_many("push", keys(4, seed=7))
+    s2 = reset_many("push", keys(4, seed=7))
+    s3 = reset_many("push", keys(4, seed=8))
     for x, y in zip(jax.tree.leaves(s1), jax.tree.leaves(s2)):
         np.testing.assert_array_equal(x, y)
     assert not np.allclose(s1.obs["desired_goal"], s3.obs["desired_goal"])
@@ -118,7 +118,7 @@ def test_episode_limit_truncates_and_autoreset_restarts():
 
 def test_non_finite_state_is_counted_and_reset():
     p = programs("push")
-    s = jax.tree.map(lambda x: x[0], p["reset"](keys(4)))
+    s = jax.tree.map(lambda x: x[0], reset_many("push", keys(4)))
     broken = s.replace(data=s.data.replace(qvel=s.data.qvel.at[6].set(jnp.nan)))
     out = p["step"](broken, jnp.zeros(4))
     leaves = [np.asarray(x) for x in jax.tree.leaves(out) if jnp.issubdtype(x.dtype, jnp.floating)]

@@ -11,7 +11,16 @@ import sys
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import N_REPLAY, N_SCRIPTED, env_for, keys, programs, states_from_stock, stock_for
+from conftest import (
+    N_REPLAY,
+    N_SCRIPTED,
+    env_for,
+    keys,
+    programs,
+    reset_many,
+    states_from_stock,
+    stock_for,
+)
 from scipy import stats
 
 from envs import parity, reference, scripted
@@ -25,7 +34,7 @@ OPEN_LOOP_MEDIAN_EPISODE_MEAN, OPEN_LOOP_MAX = 0.004, 0.030
 
 
 def test_observation_keys_and_shapes(task):
-    ours = jax_tree_to_numpy(programs(task)["reset"](keys(2)).obs)
+    ours = jax_tree_to_numpy(reset_many(task, keys(2)).obs)
     theirs, _ = stock_for(task).reset(seed=0)
     assert sorted(ours) == sorted(theirs)
     for k in theirs:
@@ -57,7 +66,7 @@ def test_observation_dtypes_identical_under_x64():
 
 
 def test_initial_gripper_within_1mm(task):
-    ours = np.asarray(programs(task)["reset"](keys(8)).obs["observation"])
+    ours = np.asarray(reset_many(task, keys(8)).obs["observation"])
     stock = stock_for(task)
     for seed in range(4):
         theirs, _ = stock.reset(seed=seed)
@@ -95,7 +104,7 @@ def _stock_resets(task: str, n: int) -> dict[str, np.ndarray]:
 def test_goal_and_object_sampling_match_gymnasium(task):
     """Two-sample KS tests per coordinate, bounds, and PickAndPlace's in-air fraction."""
     env = env_for(task)
-    ours = jax_tree_to_numpy(programs(task)["reset"](keys(2000, seed=3)).obs)
+    ours = jax_tree_to_numpy(reset_many(task, keys(2000, seed=3)).obs)
     theirs = _stock_resets(task, 600)
     center = np.array(env.config.goal_center)
     for name, ours_x, theirs_x in _sampled_quantities(task, ours, theirs):
@@ -188,7 +197,7 @@ def test_packed_open_loop_windows_equal_each_window_stepped_alone():
     import jax
 
     env, horizon, n = env_for("reach"), 5, 23  # 10 windows per episode: 3 episodes, padded
-    start = programs("reach")["reset"](keys(n, seed=5)).obs
+    start = reset_many("reach", keys(n, seed=5)).obs
     obs = {k: np.asarray(v) for k, v in start.items()}
     actions = np.asarray(jax.random.uniform(jax.random.PRNGKey(6), (n, horizon, 4), minval=-1))
     packed = parity.open_loop(env, obs, actions)["observation"]
@@ -232,9 +241,7 @@ def test_scripted_controller_success_rates_match(task):
         )["success"][-1]
         for i in range(50)
     ]
-    _, success, nans = programs(task)["scripted"](
-        programs(task)["reset"](keys(N_SCRIPTED, seed=11))
-    )
+    _, success, nans = programs(task)["scripted"](reset_many(task, keys(N_SCRIPTED, seed=11)))
     ours = np.asarray(success)[:, -1]
     theirs = np.asarray(stock_success)
     assert int(np.asarray(nans).sum()) == 0
@@ -348,7 +355,7 @@ def _constant_actions(a, n=N_REPLAY):
 def test_block_at_rest_stays_put():
     for task in ("push", "pick_and_place"):
         p, h = programs(task), env_for(task).config.height_offset
-        start = p["reset"](keys(N_REPLAY, seed=21))
+        start = reset_many(task, keys(N_REPLAY, seed=21))
         obs, *_, nans = p["replay"](start, _constant_actions([0, 0, 0, 0]))
         block = np.asarray(obs["achieved_goal"])
         drift = np.linalg.norm(
@@ -362,7 +369,7 @@ def test_block_at_rest_stays_put():
 def test_fingers_do_not_pass_through_the_table():
     for task in ("reach", "push"):
         obs, *_ = programs(task)["replay"](
-            programs(task)["reset"](keys(N_REPLAY)), _constant_actions([0, 0, -1, 0])
+            reset_many(task, keys(N_REPLAY)), _constant_actions([0, 0, -1, 0])
         )
         grip_z = np.asarray(obs["observation"])[:, :, 2]
         assert grip_z.min() > TABLE_TOP + FINGER_REACH - 4e-3, grip_z.min()
@@ -405,7 +412,7 @@ def test_block_pressed_from_above_does_not_tunnel():
 
 def test_grasped_block_is_lifted_and_stays_grasped():
     env, p = env_for("pick_and_place"), programs("pick_and_place")
-    start = p["reset"](keys(N_SCRIPTED, seed=5))
+    start = reset_many("pick_and_place", keys(N_SCRIPTED, seed=5))
     block0 = start.obs["achieved_goal"]
     # Goals straight above the block: grasp, then lift 0.25 m and hold there.
     lifted = p["reset_to"](
@@ -424,7 +431,7 @@ def test_grasped_block_is_lifted_and_stays_grasped():
 
 def test_pushed_block_slides_on_the_table():
     env, p = env_for("push"), programs("push")
-    start = p["reset"](keys(N_SCRIPTED, seed=11))
+    start = reset_many("push", keys(N_SCRIPTED, seed=11))
     obs, success, _ = p["scripted"](start)
     block = np.asarray(obs["achieved_goal"])
     b0 = np.asarray(start.obs["achieved_goal"])
