@@ -358,8 +358,7 @@ def _finished_without_checkpoints(
     config = pin_start(config, out_dir, resuming=True)
     _check_same_run(out_dir, config)
     last = recorded[-1]["epoch"]
-    stopped = recorded[-1].get("stopped") or stop_reason(recorded, config)
-    where = f"its checkpoints stop at epoch {start}" if start else "it has no checkpoints"
+    stopped = stop_reason(recorded, config)  # by today's rule, as a resume decides it
     if stopped or last >= config.epochs:
         policies = [policy_path(out_dir, config.seed + k) for k in range(config.seeds)]
         policies = [p for p in policies if os.path.exists(p + ".npz")]
@@ -371,6 +370,7 @@ def _finished_without_checkpoints(
             stopped=stopped,
             checkpoints_lost=True,
         )
+    where = f"its checkpoints stop at epoch {start}" if start else "it has no checkpoints"
     raise ValueError(
         f"{metrics_path} records epochs up to {last} but {where} (a copy of the logs "
         f"without the checkpoints, such as a fresh clone, or a deleted folder), so the run "

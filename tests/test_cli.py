@@ -219,10 +219,10 @@ def test_an_extended_run_ignores_a_half_written_save_and_keeps_its_epochs(reach_
     assert REACH_EPOCHS in [
         int(d) for d in os.listdir(os.path.join(out, "checkpoints")) if d.isdigit()
     ]
-    for run_dir, epoch, epochs in ((whole, EPOCHS, EPOCHS), (out, REACH_EPOCHS, REACH_EPOCHS)):
+    for run_dir, epochs in ((whole, EPOCHS), (out, REACH_EPOCHS)):
         ckpt = Checkpointer(os.path.join(run_dir, "checkpoints"))
-        try:  # episode slots per worker
-            assert ckpt.buffer_capacity(epoch) == epochs * CYCLES * ENVS // WORKERS
+        try:  # episode slots per worker, in the last epoch's checkpoint
+            assert ckpt.buffer_capacity(epochs) == epochs * CYCLES * ENVS // WORKERS
         finally:
             ckpt.close()
 
