@@ -38,6 +38,9 @@ from sicm_jax.runner import run_or_report
 METHODS = ("ddpg_her", "ddpg_her_per", "ddpg_her_sicm")
 NAMES = {"ddpg_her": "DDPG+HER", "ddpg_her_per": "DDPG+HER+PER", "ddpg_her_sicm": "DDPG+HER+S-ICM"}
 ENV_NAMES = {"reach": "Reach", "push": "Push", "pick_and_place": "Pick&Place"}
+# Success levels below the paper's thresholds, read from the same logs: where no method
+# reaches a threshold within its cap (Push's 100%), these still say which learns sooner.
+LEVELS = (0.5, 0.9, 0.95)
 
 
 def _fmt(n):
@@ -118,6 +121,13 @@ def build_table(
                 ),
                 seed_crossings=seeds,
                 seed_crossing_summary=seed_summary(seeds),
+                levels={
+                    f"{level:g}": {
+                        "episodes": ex.episodes_to_threshold(rows, level),
+                        "seed_crossing_summary": seed_summary(ex.seed_crossings(rows, level)),
+                    }
+                    for level in LEVELS
+                },
                 **ex.compute_seconds(rows),
             )
         data.setdefault(r["env"], {})[r["method"]] = entry
@@ -193,6 +203,7 @@ def build_table(
         sicm_vs_per.append(f"{s / p:.2f}" if s and p else "n/a")
     timing.append("| S-ICM time / PER time (paper: ~0.6) | " + " | ".join(sicm_vs_per) + " |")
     lines += timing
+    lines += level_table(data)
     partial = any(d["partial"] for env in data.values() for d in env.values())
     done = all(
         "epochs_done" in d and (d["epochs_done"] >= d["epochs_planned"] or d["stopped"])
@@ -224,6 +235,49 @@ def build_table(
                 budget_lines.append(f"| {e} | {m} | - | not run | - | - | - | - |")
     text = "\n".join([*status, "", *lines, *budget_lines]) + "\n"
     return text, data
+
+
+def level_table(data: dict) -> list[str]:
+    """Markdown lines: per env and method, the first test round whose mean-over-seeds
+    success reaches each of LEVELS, with the seeds' median and how many crossed, and
+    each method's episodes over DDPG+HER's at each level."""
+    if not any("levels" in d for env in data.values() for d in env.values()):
+        return []
+    names = [f"{level:.0%}" for level in LEVELS]
+    lines = [
+        "",
+        "Below the thresholds (the same test rounds): episodes at the first round whose mean "
+        "over seeds reaches each level; in brackets the seeds' own median and how many crossed; "
+        "then the ratio to DDPG+HER's episodes.",
+        "",
+        "| env | method | "
+        + " | ".join(names)
+        + " | "
+        + " | ".join(f"/ HER, {n}" for n in names)
+        + " |",
+        "|---|---|" + "---:|" * (2 * len(LEVELS)),
+    ]
+    for e in data:
+        her = data[e].get("ddpg_her", {}).get("levels")
+        for m in METHODS:
+            d = data[e].get(m, {})
+            if "levels" not in d:
+                continue
+            cells, ratios = [], []
+            for level in LEVELS:
+                at = d["levels"][f"{level:g}"]
+                s = at["seed_crossing_summary"]
+                med = f"{s['median']:,.0f}" if s["median"] is not None else "-"
+                if at["episodes"] is None:
+                    cells.append(
+                        f"not in {d['episodes_done']:,} ({med}, {s['seeds_reached']}/{s['seeds']})"
+                    )
+                else:
+                    cells.append(f"{at['episodes']:,} ({med}, {s['seeds_reached']}/{s['seeds']})")
+                base = her[f"{level:g}"]["episodes"] if her else None
+                ratios.append(f"{at['episodes'] / base:.2f}" if at["episodes"] and base else "n/a")
+            lines.append(f"| {ENV_NAMES[e]} | {NAMES[m]} | " + " | ".join(cells + ratios) + " |")
+    return lines
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -341,3 +341,47 @@ def test_compile_profile_sees_compiles_in_the_tests_subprocesses(tmp_path):
     for name in ("test_in_process", "test_in_a_subprocess"):
         assert rows[name]["compiles"] >= 1 and rows[name]["compile_s"] > 0, rows
         assert rows[name]["processes"] == 1, rows  # the worker, or only the subprocess
+
+
+def test_table1_says_when_each_method_first_reached_levels_below_the_threshold(tmp_path):
+    """Push's 100% was reached by no method in 16,000 episodes; the table's lower levels
+    (50, 90, 95%) still order them. Checked on the committed Push logs of results/v2
+    against crossings found here by brute force: the first test round whose mean over
+    seeds reaches the level, and the seeds' median of their own first rounds."""
+    import json
+    import shutil
+
+    def crossings(path: str, level: float) -> tuple[int | None, float | None]:
+        rounds = []
+        with open(path) as f:
+            for row in map(json.loads, f):
+                rounds += [(t["episodes"], t["test_success"]) for t in row["tests"]]
+        mean = next((e for e, s in rounds if sum(s) / len(s) >= level - 1e-9), None)
+        seeds = []
+        for k in range(len(rounds[0][1])):
+            seeds.append(next((e for e, s in rounds if s[k] >= level - 1e-9), None))
+        ranked = sorted(seeds, key=lambda e: float("inf") if e is None else e)
+        return mean, ranked[len(ranked) // 2]  # 5 seeds: the third
+
+    runs = {}
+    for method in ("ddpg_her", "ddpg_her_sicm"):
+        run = os.path.join(ROOT, "results", "v2", "runs", "push", method)
+        shutil.copytree(run, tmp_path / "runs" / "push" / method)
+        runs[method] = os.path.join(run, "metrics.jsonl")
+    module = load("table1.py")
+    assert module.LEVELS == (0.5, 0.9, 0.95)
+    assert module.main(["--envs", "push", "--collect-only", "--root", str(tmp_path)]) == 0
+    lines = (tmp_path / "table1.md").read_text().splitlines()
+    rows = {line.split(" | ")[1]: line for line in lines if line.startswith("| Push | ")}
+    her, sicm = rows["DDPG+HER"].split(" | "), rows["DDPG+HER+S-ICM"].split(" | ")
+    for i, level in enumerate(module.LEVELS):
+        (h, h_med), (s, s_med) = (
+            crossings(runs["ddpg_her"], level),
+            crossings(runs["ddpg_her_sicm"], level),
+        )
+        assert h is not None and s is not None, level
+        assert her[2 + i] == f"{h:,} ({h_med:,}, 5/5)", (level, her)
+        assert sicm[2 + i] == f"{s:,} ({s_med:,}, 5/5)", (level, sicm)
+        assert her[5 + i].rstrip(" |") == "1.00"
+        assert sicm[5 + i].rstrip(" |") == f"{s / h:.2f}"
+    assert "| Push | DDPG+HER+PER |" not in "\n".join(lines)  # not run under this root
