@@ -72,15 +72,8 @@ def test_ctrl_c_saves_inside_the_epoch_says_how_to_resume_exits_130_and_resumes_
     uninterrupted, tmp_path
 ):
     out = str(tmp_path / "interrupted")
-    # a trace cache of this test's own: the first process traces its programs, the
-    # resumed one must read them all from there (sicm_jax.program_cache)
-    traces = {"SICM_TRACE_CACHE": str(tmp_path / "traces")}
     proc = subprocess.Popen(
-        cli_command(out),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env={**os.environ, **traces},
+        cli_command(out), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
     metrics = os.path.join(out, "metrics.jsonl")
     deadline = time.monotonic() + 600
@@ -97,9 +90,10 @@ def test_ctrl_c_saves_inside_the_epoch_says_how_to_resume_exits_130_and_resumes_
     with open(os.path.join(out, "partial_epoch", "position.json")) as f:
         assert json.load(f)["cycles"] == int(stop.group(1))
     assert count_lines(metrics) == 1
-    assert len(os.listdir(tmp_path / "traces")) >= 3  # cycles, test, epoch end, init
+    # The resumed process reads every program from the suite's trace cache, where the
+    # reference run (the same config) wrote them: it traces none (sicm_jax.program_cache)
     timings = str(tmp_path / "timings.json")
-    done = run_cli(out, {**traces, "SICM_TIMINGS": timings})  # the printed command
+    done = run_cli(out, {"SICM_TIMINGS": timings})  # the printed command
     assert done.returncode == 0, done.stderr[-3000:]
     assert f"in epoch 2 after cycle {stop.group(1)} of 4" in done.stderr  # resumed there
     with open(timings) as f:
