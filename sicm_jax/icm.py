@@ -67,3 +67,33 @@ class SICM:
             "forward_loss": loss,
             "nan_updates": 1.0 - finite,
         }
+
+    def bonus(
+        self,
+        state: ICMState,
+        x: jax.Array,
+        a: jax.Array,
+        x_next: jax.Array,
+        reward: jax.Array,
+        axis_name: str | None = None,
+    ) -> tuple[ICMState, jax.Array, dict[str, jax.Array], jax.Array]:
+        """The trainer's reward hook for one minibatch: reward + r_i, r_i from the
+        forward model as it was before this minibatch trains it. Returns (state,
+        reward, metrics, nan_updates: 1 if the forward model's step was skipped)."""
+        r_i = self.intrinsic_reward(state.params, x, a, x_next)
+        state, m = self.update(state, x, a, x_next, axis_name)
+        reward = reward + r_i
+        metrics = {"intrinsic_reward": jnp.mean(r_i), "forward_loss": m["forward_loss"]}
+        return state, reward, metrics, m["nan_updates"]
+
+
+def no_bonus(
+    state: None,
+    x: jax.Array,
+    a: jax.Array,
+    x_next: jax.Array,
+    reward: jax.Array,
+    axis_name: str | None = None,
+) -> tuple[None, jax.Array, dict[str, jax.Array], float]:
+    """The reward hook without S-ICM: the reward as it is, nothing trained."""
+    return state, reward, {}, 0.0

@@ -35,7 +35,7 @@ from sicm_jax import buffer as buffer_lib
 from sicm_jax import her, learners, per, samplers, sharding
 from sicm_jax import normalizer as norm
 from sicm_jax.config import TrainConfig
-from sicm_jax.icm import SICM, ICMState
+from sicm_jax.icm import SICM, ICMState, no_bonus
 from sicm_jax.optim import pmean_tree
 from sicm_jax.program_cache import Program
 from sicm_jax.rollout import run_episodes
@@ -104,6 +104,8 @@ class Trainer:
             if cfg.icm
             else None
         )
+        # The minibatch's reward hook: S-ICM's bonus (and its forward model's step), or none.
+        self.bonus = self.sicm.bonus if self.sicm is not None else no_bonus
         self._axis = AXIS if sharded else None
         self._cycle = sharding.over_workers(self._cycle_local, self.n_workers, sharded)
         self._test = sharding.over_workers(self._test_local, self.n_workers, sharded)
@@ -148,72 +150,16 @@ class Trainer:
 
     # ---------------------------------------------------------------- cycle
     def _cycle_local(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
-        c, env = self.config, self.env
+        """One cycle, as the paper's algorithm box: collect an episode per env, store
+        the episodes, update the normalisers, then n_batches minibatch steps."""
+        c = self.config
         key, k_cycle = jax.random.split(state.key)
         k_roll, k_norm, k_upd, k_buf = jax.random.split(self._worker_key(k_cycle), 4)
-
-        def explore(obs, k):
-            x = self.obs_goal(state, obs["observation"], obs["desired_goal"])
-            return self.learner.explore(state.learner, x, k)
-
-        episodes, info = run_episodes(env, explore, k_roll, self.local_envs)
-        buf, slots = buffer_lib.add(state.buffer, episodes, k_buf)
-        new = (slots[:, None] * self.horizon + jnp.arange(self.horizon)[None]).reshape(-1)
-        tree = self.sampler.insert(state.tree, new)
-
-        # Normaliser: all new transitions, HER-relabelled, as the original code does.
-        fresh = buffer_lib.Buffer(data=episodes, size=jnp.asarray(self.local_envs))
-        sample = her.sample(
-            fresh, k_norm, self.local_envs * self.horizon, c.future_p, env.compute_reward
-        )
-        obs_norm = norm.update(
-            state.obs_norm, jnp.clip(sample["obs"], -c.clip_obs, c.clip_obs), c.norm_eps, self._axis
-        )
-        goal_norm = norm.update(
-            state.goal_norm,
-            jnp.clip(sample["goal"], -c.clip_obs, c.clip_obs),
-            c.norm_eps,
-            self._axis,
-        )
-        state = state.replace(buffer=buf, tree=tree, obs_norm=obs_norm, goal_norm=goal_norm)
-
-        def update(carry, k):
-            learner, icm, tree, n = carry
-            k_idx, k_rel = jax.random.split(k)
-            k_learn = jax.random.fold_in(k, 1)  # apart from k_idx, k_rel: DDPG unchanged
-            ep, t, weight = self.sampler.sample(buf, tree, k_idx, self.local_batch, n)
-            b = her.relabel(buf, k_rel, ep, t, c.future_p, env.compute_reward)
-            x = self.obs_goal(state, b["obs"], b["goal"])
-            x_next = self.obs_goal(state, b["next_obs"], b["goal"])
-            reward = b["reward"]
-            metrics = {"extrinsic_reward": jnp.mean(reward), **self.sampler.metrics(n)}
-            if self.sicm is not None:
-                r_i = self.sicm.intrinsic_reward(icm.params, x, b["action"], x_next)
-                icm, m_icm = self.sicm.update(icm, x, b["action"], x_next, self._axis)
-                reward = reward + r_i
-                metrics.update(
-                    intrinsic_reward=jnp.mean(r_i),
-                    **{k: v for k, v in m_icm.items() if k != "nan_updates"},
-                )
-                nan_icm = m_icm["nan_updates"]
-            else:
-                nan_icm = 0.0
-            batch = {
-                "obs": x,
-                "action": b["action"],
-                "reward": reward,
-                "next_obs": x_next,
-                "weight": weight,
-            }
-            learner, m, td = self.learner.update(learner, batch, k_learn, n, self._axis)
-            tree = self.sampler.update_priorities(tree, ep, t, td)
-            metrics.update(
-                m, nan_updates=m["nan_updates"] + nan_icm, her_fraction=jnp.mean(b["her"])
-            )
-            return (learner, icm, tree, n + 1), metrics
-
+        episodes, info = self._collect(state, k_roll)
+        state = self._store(state, episodes, k_buf)
+        state = self._normalise(state, episodes, k_norm)
         (learner, icm, tree, n), metrics = jax.lax.scan(
-            update,
+            functools.partial(self._minibatch_step, state),
             (state.learner, state.icm, state.tree, state.updates),
             jax.random.split(k_upd, c.n_batches),
         )
@@ -241,6 +187,73 @@ class Trainer:
             nan_updates=state.nan_updates + metrics["nan_updates"].astype(jnp.int32),
         )
         return state, metrics
+
+    def _collect(self, state: TrainState, key: jax.Array) -> tuple[dict, dict]:
+        """One episode in each of this worker's envs, acting with the learner's
+        exploration on the normalised o || g: (episodes, info)."""
+
+        def explore(obs, k):
+            x = self.obs_goal(state, obs["observation"], obs["desired_goal"])
+            return self.learner.explore(state.learner, x, k)
+
+        return run_episodes(self.env, explore, key, self.local_envs)
+
+    def _store(self, state: TrainState, episodes: dict, key: jax.Array) -> TrainState:
+        """The episodes into the replay buffer (a full one overwrites random slots, as
+        the original `replay_buffer.py`), their transitions into the sampler."""
+        buf, slots = buffer_lib.add(state.buffer, episodes, key)
+        new = (slots[:, None] * self.horizon + jnp.arange(self.horizon)[None]).reshape(-1)
+        return state.replace(buffer=buf, tree=self.sampler.insert(state.tree, new))
+
+    def _normalise(self, state: TrainState, episodes: dict, key: jax.Array) -> TrainState:
+        """The normalisers' statistics from all the new transitions, HER-relabelled, as
+        the original code does."""
+        c = self.config
+        fresh = buffer_lib.Buffer(data=episodes, size=jnp.asarray(self.local_envs))
+        sample = her.sample(
+            fresh, key, self.local_envs * self.horizon, c.future_p, self.env.compute_reward
+        )
+        obs_norm = norm.update(
+            state.obs_norm, jnp.clip(sample["obs"], -c.clip_obs, c.clip_obs), c.norm_eps, self._axis
+        )
+        goal_norm = norm.update(
+            state.goal_norm,
+            jnp.clip(sample["goal"], -c.clip_obs, c.clip_obs),
+            c.norm_eps,
+            self._axis,
+        )
+        return state.replace(obs_norm=obs_norm, goal_norm=goal_norm)
+
+    def _minibatch_step(
+        self, state: TrainState, carry: tuple, key: jax.Array
+    ) -> tuple[tuple, dict[str, jax.Array]]:
+        """One minibatch: the sampler picks transitions, HER relabels them, the reward
+        hook adds its bonus (S-ICM's, or none), the learner updates, the sampler takes
+        back |TD|. `state` is the cycle's, after storing and normalising."""
+        c, env, buf = self.config, self.env, state.buffer
+        learner, icm, tree, n = carry
+        k_idx, k_rel = jax.random.split(key)
+        k_learn = jax.random.fold_in(key, 1)  # apart from k_idx, k_rel: DDPG unchanged
+        ep, t, weight = self.sampler.sample(buf, tree, k_idx, self.local_batch, n)
+        b = her.relabel(buf, k_rel, ep, t, c.future_p, env.compute_reward)
+        x = self.obs_goal(state, b["obs"], b["goal"])
+        x_next = self.obs_goal(state, b["next_obs"], b["goal"])
+        metrics = {"extrinsic_reward": jnp.mean(b["reward"]), **self.sampler.metrics(n)}
+        icm, reward, m_bonus, nan_bonus = self.bonus(
+            icm, x, b["action"], x_next, b["reward"], self._axis
+        )
+        metrics.update(m_bonus)
+        batch = {
+            "obs": x,
+            "action": b["action"],
+            "reward": reward,
+            "next_obs": x_next,
+            "weight": weight,
+        }
+        learner, m, td = self.learner.update(learner, batch, k_learn, n, self._axis)
+        tree = self.sampler.update_priorities(tree, ep, t, td)
+        metrics.update(m, nan_updates=m["nan_updates"] + nan_bonus, her_fraction=jnp.mean(b["her"]))
+        return (learner, icm, tree, n + 1), metrics
 
     # ----------------------------------------------------------------- test
     def _test_local(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:

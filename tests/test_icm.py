@@ -83,3 +83,33 @@ def test_forward_loss_trains_only_the_forward_model_and_learns():
     for _ in range(200):
         s_icm, m = update(s_icm, x, a, x2)
     assert float(m["forward_loss"]) < 0.2 * first
+
+
+def test_the_reward_hook_adds_the_bonus_of_the_model_before_its_step():
+    """The trainer's minibatch hook: S-ICM's adds r_i from the forward model as it was
+    before this minibatch (numpy), then takes the model's step on the same batch; the
+    hook without S-ICM returns the reward as it is and trains nothing."""
+    from sicm_jax.icm import no_bonus
+
+    icm = SICM(X, A, eta=0.8, hidden=16)
+    state = icm.init(jax.random.PRNGKey(0))
+    x, a, x2 = _batch(scale=0.7)
+    reward = -jnp.asarray(np.random.default_rng(3).integers(0, 2, 256), jnp.float32)
+    err = 0.5 * np.sum(
+        (_numpy_forward(state.params, np.asarray(x), np.asarray(a)) - np.asarray(x2)) ** 2, -1
+    )
+    new, out, metrics, nan = icm.bonus(state, x, a, x2, reward)
+    np.testing.assert_allclose(
+        np.asarray(out), np.asarray(reward) + np.clip(err, 0, 0.8), rtol=1e-5, atol=1e-6
+    )
+    np.testing.assert_allclose(
+        float(metrics["intrinsic_reward"]), np.clip(err, 0, 0.8).mean(), rtol=1e-5
+    )
+    np.testing.assert_allclose(float(metrics["forward_loss"]), err.mean(), rtol=1e-5)
+    assert float(nan) == 0.0 and set(metrics) == {"intrinsic_reward", "forward_loss"}
+    stepped, _ = icm.update(state, x, a, x2)  # the model's step is update's, on this batch
+    for got, want in zip(jax.tree.leaves(new), jax.tree.leaves(stepped)):
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    assert float(icm.loss(new.params, x, a, x2)) < err.mean()
+
+    assert no_bonus(None, x, a, x2, reward) == (None, reward, {}, 0.0)
