@@ -385,3 +385,22 @@ def test_table1_says_when_each_method_first_reached_levels_below_the_threshold(t
         assert her[5 + i].rstrip(" |") == "1.00"
         assert sicm[5 + i].rstrip(" |") == f"{s / h:.2f}"
     assert "| Push | DDPG+HER+PER |" not in "\n".join(lines)  # not run under this root
+
+
+def test_program_digests_name_every_program_that_differs():
+    """benchmarks/program_digests.py's comparison: one line per changed program, and a
+    config only one side has; equal digests give none. Bad config names are refused."""
+    module = load("program_digests.py")
+    before = {"reach/ddpg_her/1": {"cycles": "a", "test": "b"}, "reach/sac_her/1": {"test": "c"}}
+    after = {"reach/ddpg_her/1": {"cycles": "a", "test": "B", "whole_run": "w"}}
+    assert module.differences(before, before) == []
+    assert module.differences(before, after) == [
+        "reach/ddpg_her/1 test: b -> B",
+        "reach/ddpg_her/1 whole_run: None -> w",
+        "reach/sac_her/1: only in before",
+    ]
+    assert module.parse_config("td3_her_sicm/2") == ("td3_her_sicm", 2)
+    for bad in ("ddpg_her", "ddpg_her/0", "ddpg_her/two"):
+        with pytest.raises(Exception, match="METHOD/WORKERS"):
+            module.parse_config(bad)
+    assert module.digest("x") == module.digest("x") != module.digest("y")
