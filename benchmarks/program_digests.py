@@ -18,7 +18,7 @@ Lowering only, no compiling or running: about 20 s per config on 2 cores.
 
 from __future__ import annotations
 
-import _checkout  # noqa: F401  (this checkout's code, not an installed copy)
+import _checkout  # this checkout's code, not an installed copy (and its ROOT)
 
 # isort: split
 
@@ -29,7 +29,6 @@ import envs  # noqa: F401  (XLA flags and log level: before JAX loads)
 import argparse
 import hashlib
 import json
-import os
 import subprocess
 import sys
 
@@ -92,7 +91,7 @@ def differences(before: dict, after: dict) -> list[str]:
 
 def code_commit() -> str | None:
     """The checkout's git commit (with "+changes" if its tracked files differ), or None."""
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    root = _checkout.ROOT
     try:
         rev = subprocess.run(
             ["git", "-C", root, "rev-parse", "HEAD"], capture_output=True, text=True, check=True
