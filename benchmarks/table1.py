@@ -202,6 +202,12 @@ def build_table(
         )
         sicm_vs_per.append(f"{s / p:.2f}" if s and p else "n/a")
     timing.append("| S-ICM time / PER time (paper: ~0.6) | " + " | ".join(sicm_vs_per) + " |")
+    timing += [
+        "",
+        "Each run's fastest epoch (test rounds and checkpoints included) on whatever machine, "
+        "code and contention it ran with: a record of the campaign, not a comparison of the "
+        "methods, which `benchmarks/train_throughput.py` times side by side in one process.",
+    ]
     lines += timing
     lines += level_table(data)
     partial = any(d["partial"] for env in data.values() for d in env.values())
