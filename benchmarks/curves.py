@@ -29,7 +29,6 @@ import numpy as np
 from sicm_jax import cli
 from sicm_jax import experiments as ex
 from sicm_jax.plot import plot
-from sicm_jax.runner import run_or_report
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -74,6 +73,9 @@ def main(argv: list[str] | None = None) -> int:
     ]
     refused = 0
     if not args.collect_only:
+        # JAX and MuJoCo load here, once the arguments are known to be good
+        from sicm_jax.runner import run_or_report
+
         try:
             for r in runs:
                 stop = {} if args.no_stop else ex.stop_options(experiment, r, args.patience)

@@ -33,7 +33,6 @@ import time
 
 from sicm_jax import cli
 from sicm_jax import experiments as ex
-from sicm_jax.runner import run_or_report
 
 METHODS = ("ddpg_her", "ddpg_her_per", "ddpg_her_sicm")
 NAMES = {"ddpg_her": "DDPG+HER", "ddpg_her_per": "DDPG+HER+PER", "ddpg_her_sicm": "DDPG+HER+S-ICM"}
@@ -315,6 +314,9 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.time()
     refused = 0
     if not args.collect_only:
+        # JAX and MuJoCo load here, once the arguments are known to be good
+        from sicm_jax.runner import run_or_report
+
         try:
             for r in experiment["runs"]:
                 if r["env"] in args.envs and r["method"] in args.methods:

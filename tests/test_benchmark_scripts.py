@@ -89,6 +89,7 @@ def test_an_interrupted_campaign_exits_130_with_the_command_that_resumes_it(
     and the script's own command to resume."""
     import signal
 
+    from sicm_jax import runner
     from sicm_jax.cli import RunInterrupted
 
     module = load(script)
@@ -98,7 +99,7 @@ def test_an_interrupted_campaign_exits_130_with_the_command_that_resumes_it(
         started.append(out_dir)
         raise RunInterrupted(out_dir, 2, 7, 50, signal.SIGINT)
 
-    monkeypatch.setattr(module, "run_or_report", interrupted)
+    monkeypatch.setattr(runner, "run_or_report", interrupted)  # the scripts import it late
     argv = [*argv, "--root", str(tmp_path)]
     assert module.main(argv) == 130
     err = capsys.readouterr().err.strip().splitlines()
@@ -135,14 +136,54 @@ def test_table1_keeps_the_rows_of_envs_not_run_now(tmp_path):
     assert "| push | ddpg_her | - | not run |" in table
 
 
+def test_the_campaign_scripts_check_arguments_and_collect_without_loading_jax(tmp_path):
+    """table1.py and curves.py refuse a bad flag, print --help, and rebuild the table and
+    the figure from committed logs (--collect-only) with JAX, MuJoCo, flax, optax and
+    orbax unimportable: only a run that trains loads them."""
+    import shutil
+
+    from blocked_imports import PRELUDE
+
+    run = os.path.join(ROOT, "results", "v2", "runs", "reach", "ddpg_her")
+    shutil.copytree(run, tmp_path / "runs" / "reach" / "ddpg_her")
+    root = str(tmp_path)
+
+    def blocked(script, *argv):
+        code = PRELUDE + (
+            "import runpy\n"
+            f"sys.path.insert(0, {BENCHMARKS!r})\n"
+            f"sys.argv = [{script!r}, *{list(argv)!r}]\n"
+            f"runpy.run_path({os.path.join(BENCHMARKS, script)!r}, run_name='__main__')\n"
+        )
+        r = subprocess.run(
+            [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120
+        )
+        assert "blocked: " not in r.stderr, r.stderr[-2000:]
+        return r
+
+    r = blocked("table1.py", "--envs", "slide")
+    assert r.returncode == 2 and "invalid choice: 'slide'" in r.stderr, r.stderr[-2000:]
+    r = blocked("curves.py", "fig3_reach", "--no-such-flag")
+    assert r.returncode == 2 and "--no-such-flag" in r.stderr, r.stderr[-2000:]
+    r = blocked("table1.py", "--help")
+    assert r.returncode == 0 and "--collect-only" in r.stdout, r.stderr[-2000:]
+    r = blocked("table1.py", "--envs", "reach", "--collect-only", "--quiet", "--root", root)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "| DDPG+HER | 2,240 |" in (tmp_path / "table1.md").read_text()
+    r = blocked("curves.py", "fig3_reach", "--methods", "ddpg_her", "--collect-only", "--root", root)
+    assert r.returncode == 0 and (tmp_path / "fig3_reach.png").stat().st_size > 0, r.stderr[-2000:]
+
+
 @pytest.mark.parametrize("script", ["table1.py", "curves.py"])
 def test_table1_and_the_figures_run_a_shared_run_with_one_config(script, tmp_path, monkeypatch):
     """Table I's Reach DDPG+HER run is also Fig. 3's: either script must hand the runner
     the same config (the stop rule included), or the second would refuse the first's
     run directory or train a stopped run on past its threshold; --no-stop drops it."""
+    from sicm_jax import runner
+
     module = load(script)
     configs = []
-    monkeypatch.setattr(module, "run_or_report", lambda c, out_dir, quiet: configs.append(c))
+    monkeypatch.setattr(runner, "run_or_report", lambda c, out_dir, quiet: configs.append(c))
     head = ["--envs", "reach"] if script == "table1.py" else ["fig3_reach"]
     for extra in ([], ["--no-stop"]):
         module.main([*head, "--methods", "ddpg_her", "--root", str(tmp_path), "--quiet", *extra])
