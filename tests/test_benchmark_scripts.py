@@ -170,7 +170,9 @@ def test_the_campaign_scripts_check_arguments_and_collect_without_loading_jax(tm
     r = blocked("table1.py", "--envs", "reach", "--collect-only", "--quiet", "--root", root)
     assert r.returncode == 0, r.stderr[-2000:]
     assert "| DDPG+HER | 2,240 |" in (tmp_path / "table1.md").read_text()
-    r = blocked("curves.py", "fig3_reach", "--methods", "ddpg_her", "--collect-only", "--root", root)
+    r = blocked(
+        "curves.py", "fig3_reach", "--methods", "ddpg_her", "--collect-only", "--root", root
+    )
     assert r.returncode == 0 and (tmp_path / "fig3_reach.png").stat().st_size > 0, r.stderr[-2000:]
 
 
