@@ -122,11 +122,7 @@ def export_run(
     run_dir: str, seed_index: int = 0, epoch: int | None = None, out: str | None = None
 ) -> str:
     """Restore a checkpoint of `run_dir` and export one seed's policy."""
-    import jax
-
     from sicm_jax.config import TrainConfig
-    from sicm_jax.runner import load_state
-    from sicm_jax.train import make_train
 
     run_dir, epoch = _split_checkpoint_path(run_dir, epoch)
     cfg_path = os.path.join(run_dir, "config.json")
@@ -138,6 +134,12 @@ def export_run(
         raise ValueError(
             f"seed index {seed_index} out of range: the run has {config.seeds} seed(s)"
         )
+    # JAX and MuJoCo load only now, for a directory that is a run
+    import jax
+
+    from sicm_jax.runner import load_state
+    from sicm_jax.train import make_train
+
     trainer = make_train(config).trainer
     state, epoch = load_state(trainer, run_dir, epoch)
     one = jax.tree.map(lambda x: x[seed_index], state)

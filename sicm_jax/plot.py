@@ -77,12 +77,13 @@ def plot(
     title: str | None = None,
     labels: list[str | None] | None = None,
 ) -> str:
+    runs = [load_run(d) for d in run_dirs]  # a bad directory fails before matplotlib loads
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    groups = group_by_method([load_run(d) for d in run_dirs], labels)
+    groups = group_by_method(runs, labels)
     order = lambda m: list(LABELS).index(m) if m in LABELS else len(LABELS)  # noqa: E731
     envs_in = sorted({env for env, _ in groups})
     fig, axes = plt.subplots(1, len(envs_in), figsize=(5.2 * len(envs_in), 3.8), squeeze=False)

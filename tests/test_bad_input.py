@@ -13,7 +13,7 @@ import sys
 
 import numpy as np
 import pytest
-from blocked_imports import PRELUDE
+from blocked_imports import HEAVY, PRELUDE, prelude
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -363,3 +363,20 @@ def test_bad_run_options_are_refused_before_jax_or_mujoco_load():
     )
     assert r.returncode == 2, r.stderr[-2000:]
     assert r.stderr.strip() == "error: seeds must be a positive integer, got 0"
+
+
+def test_export_and_plot_refuse_a_directory_that_is_no_run_before_loading_jax(tmp_path):
+    """`sicm_jax.export` and `sicm_jax.plot` on a directory without a run's files end
+    with their one-line error while JAX, MuJoCo (and, for plot, matplotlib) cannot be
+    imported: they check the directory first."""
+    for module, needle in (("sicm_jax.export", "no config.json"), ("sicm_jax.plot", "not a run")):
+        code = prelude((*HEAVY, "matplotlib")) + (
+            "import runpy\n"
+            f"sys.argv = [{module!r}, {str(tmp_path)!r}]\n"
+            f"runpy.run_module({module!r}, run_name='__main__')\n"
+        )
+        r = subprocess.run(
+            [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120
+        )
+        assert r.returncode == 2 and "blocked" not in r.stderr, (module, r.stderr[-2000:])
+        assert r.stderr.startswith("error: ") and needle in r.stderr, (module, r.stderr)
