@@ -1,6 +1,9 @@
 """A prelude for `python -c` subprocesses that makes importing the heavy libraries an
 ImportError: what shows that a path (deployment, option checking) never loads them."""
 
+import os
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 HEAVY = ("jax", "jaxlib", "flax", "mujoco", "optax", "orbax")
 
 
@@ -17,3 +20,22 @@ def prelude(blocked: tuple[str, ...] = HEAVY) -> str:
 
 
 PRELUDE = prelude()
+
+
+def run_blocked(target: str, argv: list[str], blocked: tuple[str, ...] = HEAVY, cwd: str = ROOT):
+    """`python -m target *argv` (or `python target *argv` for a .py path, with its folder
+    on sys.path as a script has) in a subprocess where importing `blocked` fails."""
+    import subprocess
+    import sys
+
+    if target.endswith(".py"):
+        run = (
+            f"sys.path.insert(0, {os.path.dirname(target)!r})\n"
+            f"runpy.run_path({target!r}, run_name='__main__')\n"
+        )
+    else:
+        run = f"runpy.run_module({target!r}, run_name='__main__')\n"
+    code = prelude(blocked) + f"import runpy\nsys.argv = [{target!r}, *{list(argv)!r}]\n" + run
+    return subprocess.run(
+        [sys.executable, "-c", code], cwd=cwd, capture_output=True, text=True, timeout=120
+    )

@@ -13,7 +13,7 @@ import sys
 
 import numpy as np
 import pytest
-from blocked_imports import HEAVY, PRELUDE, prelude
+from blocked_imports import HEAVY, run_blocked
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -353,14 +353,7 @@ def test_a_damaged_metrics_line_before_the_last_is_an_error(tmp_path):
 def test_bad_run_options_are_refused_before_jax_or_mujoco_load():
     """An option the config rejects (here after reading the task's episode length) fails
     at once: the command line checks it before importing JAX or MuJoCo."""
-    code = PRELUDE + (
-        "import runpy\n"
-        "sys.argv = ['sicm_jax.run', 'env=push', 'seeds=0']\n"
-        "runpy.run_module('sicm_jax.run', run_name='__main__')\n"
-    )
-    r = subprocess.run(
-        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120
-    )
+    r = run_blocked("sicm_jax.run", ["env=push", "seeds=0"])
     assert r.returncode == 2, r.stderr[-2000:]
     assert r.stderr.strip() == "error: seeds must be a positive integer, got 0"
 
@@ -370,13 +363,6 @@ def test_export_and_plot_refuse_a_directory_that_is_no_run_before_loading_jax(tm
     with their one-line error while JAX, MuJoCo (and, for plot, matplotlib) cannot be
     imported: they check the directory first."""
     for module, needle in (("sicm_jax.export", "no config.json"), ("sicm_jax.plot", "not a run")):
-        code = prelude((*HEAVY, "matplotlib")) + (
-            "import runpy\n"
-            f"sys.argv = [{module!r}, {str(tmp_path)!r}]\n"
-            f"runpy.run_module({module!r}, run_name='__main__')\n"
-        )
-        r = subprocess.run(
-            [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120
-        )
+        r = run_blocked(module, [str(tmp_path)], blocked=(*HEAVY, "matplotlib"))
         assert r.returncode == 2 and "blocked" not in r.stderr, (module, r.stderr[-2000:])
         assert r.stderr.startswith("error: ") and needle in r.stderr, (module, r.stderr)

@@ -142,22 +142,14 @@ def test_the_campaign_scripts_check_arguments_and_collect_without_loading_jax(tm
     orbax unimportable: only a run that trains loads them."""
     import shutil
 
-    from blocked_imports import PRELUDE
+    from blocked_imports import run_blocked
 
     run = os.path.join(ROOT, "results", "v2", "runs", "reach", "ddpg_her")
     shutil.copytree(run, tmp_path / "runs" / "reach" / "ddpg_her")
     root = str(tmp_path)
 
     def blocked(script, *argv):
-        code = PRELUDE + (
-            "import runpy\n"
-            f"sys.path.insert(0, {BENCHMARKS!r})\n"
-            f"sys.argv = [{script!r}, *{list(argv)!r}]\n"
-            f"runpy.run_path({os.path.join(BENCHMARKS, script)!r}, run_name='__main__')\n"
-        )
-        r = subprocess.run(
-            [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120
-        )
+        r = run_blocked(os.path.join(BENCHMARKS, script), list(argv))
         assert "blocked: " not in r.stderr, r.stderr[-2000:]
         return r
 
