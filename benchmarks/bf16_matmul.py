@@ -34,16 +34,21 @@ import envs  # noqa: F401  (XLA flags and log level: before JAX loads)
 # isort: split
 
 import argparse
+import functools
+from typing import TYPE_CHECKING
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 import report
 from _timing import best_time
 
 from sicm_jax import cli
 
-BF16, F32 = jnp.bfloat16, jnp.float32
+if TYPE_CHECKING:
+    import jax
+
+# JAX loads only after the arguments are parsed (a bad flag costs no JAX start-up): the
+# dtypes by name, bf16_dot built on first use.
+BF16, F32 = "bfloat16", "float32"
 BATCH, WIDTH = 1024, 256
 MLP_SIZES = (32, 256, 256, 256, 1)  # Push's critic: o||g (25 + 3) and the action (4) in
 
@@ -51,29 +56,39 @@ MLP_SIZES = (32, 256, 256, 256, 1)  # Push's critic: o||g (25 + 3) and the actio
 def physical_transpose(a: jax.Array) -> jax.Array:
     """a.T as a row gather: XLA folds a plain transpose into the consuming dot (which
     then leaves the canonical layout and is upcast to f32); a gather it does not fold."""
+    import jax.numpy as jnp
+
     return a.T[jnp.arange(a.shape[-1])]
 
 
-@jax.custom_vjp
 def bf16_dot(x: jax.Array, w: jax.Array) -> jax.Array:
     """x @ w with bf16 inputs and f32 accumulation; every dot of its VJP canonical."""
-    return jnp.dot(x.astype(BF16), w.astype(BF16), preferred_element_type=F32)
+    return _bf16_dot()(x, w)
 
 
-def _bf16_dot_fwd(x, w):
-    xb, wb = x.astype(BF16), w.astype(BF16)
-    return jnp.dot(xb, wb, preferred_element_type=F32), (xb, wb)
+@functools.cache
+def _bf16_dot():
+    """bf16_dot's jax.custom_vjp, built once."""
+    import jax
+    import jax.numpy as jnp
 
+    @jax.custom_vjp
+    def bf16_dot(x, w):
+        return jnp.dot(x.astype(BF16), w.astype(BF16), preferred_element_type=F32)
 
-def _bf16_dot_bwd(res, g):
-    xb, wb = res
-    gb = g.astype(BF16)
-    dx = jnp.dot(gb, physical_transpose(wb), preferred_element_type=F32)
-    dw = jnp.dot(physical_transpose(xb), gb, preferred_element_type=F32)
-    return dx, dw
+    def _bf16_dot_fwd(x, w):
+        xb, wb = x.astype(BF16), w.astype(BF16)
+        return jnp.dot(xb, wb, preferred_element_type=F32), (xb, wb)
 
+    def _bf16_dot_bwd(res, g):
+        xb, wb = res
+        gb = g.astype(BF16)
+        dx = jnp.dot(gb, physical_transpose(wb), preferred_element_type=F32)
+        dw = jnp.dot(physical_transpose(xb), gb, preferred_element_type=F32)
+        return dx, dw
 
-bf16_dot.defvjp(_bf16_dot_fwd, _bf16_dot_bwd)
+    bf16_dot.defvjp(_bf16_dot_fwd, _bf16_dot_bwd)
+    return bf16_dot
 
 
 def dot_stays_bf16(compiled) -> bool:
@@ -90,6 +105,9 @@ def dot_stays_bf16(compiled) -> bool:
 
 
 def layout_rows(repeats: int) -> list[dict]:
+    import jax
+    import jax.numpy as jnp
+
     k1, k2, k3 = jax.random.split(jax.random.PRNGKey(0), 3)
     x = jax.random.normal(k1, (BATCH, WIDTH))
     w = jax.random.normal(k2, (WIDTH, WIDTH))
@@ -135,6 +153,9 @@ def layout_rows(repeats: int) -> list[dict]:
 
 
 def mlp_init(key: jax.Array) -> list[tuple[jax.Array, jax.Array]]:
+    import jax
+    import jax.numpy as jnp
+
     params = []
     for fan_in, fan_out in zip(MLP_SIZES[:-1], MLP_SIZES[1:]):
         key, sub = jax.random.split(key)
@@ -149,6 +170,9 @@ def mlp_init(key: jax.Array) -> list[tuple[jax.Array, jax.Array]]:
 
 
 def mlp_loss(params, x, y, dot) -> jax.Array:
+    import jax
+    import jax.numpy as jnp
+
     for i, (w, b) in enumerate(params):
         x = dot(x, w) + b
         x = jax.nn.relu(x) if i < len(params) - 1 else x
@@ -156,6 +180,9 @@ def mlp_loss(params, x, y, dot) -> jax.Array:
 
 
 def gradient_rows(repeats: int) -> list[dict]:
+    import jax
+    import jax.numpy as jnp
+
     key = jax.random.PRNGKey(1)
     params = mlp_init(key)
     x = jax.random.normal(jax.random.fold_in(key, 1), (BATCH, MLP_SIZES[0]))

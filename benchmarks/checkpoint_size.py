@@ -23,12 +23,10 @@ import os
 import sys
 import tempfile
 
-import jax
 import numpy as np
 import report
 
-from sicm_jax import cli, make_train, preset
-from sicm_jax.checkpoint import Checkpointer
+from sicm_jax import cli, preset
 
 
 def disk_bytes(path: str) -> int:
@@ -37,6 +35,7 @@ def disk_bytes(path: str) -> int:
 
 def filled(buffer, rng: np.random.Generator):
     """The buffer with every slot written: random values of each array's dtype."""
+    import jax
 
     def fill(x):
         if np.issubdtype(x.dtype, np.floating):
@@ -55,6 +54,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--method", default="ddpg_her_per_sicm")
     p.add_argument("--out", default="benchmarks/results/checkpoint_size.json")
     args = p.parse_args(argv)
+    import jax  # only now: a bad flag costs no JAX start-up
+
+    from sicm_jax import make_train
+    from sicm_jax.checkpoint import Checkpointer
+
     rows = []
     rng = np.random.default_rng(0)
     for env in args.envs:

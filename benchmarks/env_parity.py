@@ -22,16 +22,19 @@ import envs  # noqa: F401  (XLA flags and log level: before JAX loads)
 import argparse
 import sys
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 import report
 
-from envs import parity, reference, scripted
+from envs import reference
 from sicm_jax import cli
 
 
 def measure(task: str, n_replay: int, n_scripted: int, n_contact: int) -> dict:
+    import jax  # here, not at the top: a bad flag costs no JAX start-up
+    import jax.numpy as jnp
+
+    from envs import parity, scripted
+
     env, stock = envs.make(task), reference.make_stock(task)
     episodes = [
         reference.rollout(stock, 500 + i, pol)

@@ -27,10 +27,8 @@ import platform
 import sys
 import time
 
-import jax
 import numpy as np
 
-from envs import parallel
 from sicm_jax import cli
 
 GYM_IDS = {
@@ -41,6 +39,10 @@ GYM_IDS = {
 
 
 def mjx_steps_per_second(task: str, batch: int, n_devices: int, repeats: int) -> dict:
+    import jax
+
+    from envs import parallel
+
     env = envs.make(task)
     horizon = env.episode_length
 
@@ -150,6 +152,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--gym-steps", type=int, default=5000)
     p.add_argument("--out", default="benchmarks/results/env_throughput.json")
     args = p.parse_args(argv)
+    import jax  # only now: a bad flag costs no JAX start-up
+
+    from envs import parallel
 
     n_dev = len(jax.devices())
     rows = []

@@ -23,20 +23,23 @@ import envs  # noqa: F401  (XLA flags and log level: before JAX loads)
 
 import argparse
 import sys
+from typing import TYPE_CHECKING
 
-import jax.numpy as jnp
-import mujoco
 import numpy as np
 import report
 
-from envs import parity, scripted
 from sicm_jax import cli
+
+if TYPE_CHECKING:
+    import mujoco
 
 STOCK = (0.945, 0.97)
 CANDIDATES = (STOCK, (0.9, 0.95), (0.85, 0.9), (0.8, 0.85))
 
 
 def finger_block_pairs(model: mujoco.MjModel) -> list[int]:
+    import mujoco
+
     def name(g: int) -> str:
         return mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
 
@@ -51,6 +54,8 @@ def finger_block_pairs(model: mujoco.MjModel) -> list[int]:
 def with_finger_block_impedance(env, dmin: float, dmax: float):
     """The same env with solimp dmin/dmax on its finger-block pairs (width, midpoint and
     power unchanged)."""
+    import jax.numpy as jnp
+
     pairs = finger_block_pairs(env.mj_model)
     if len(pairs) != 2:
         raise ValueError(f"expected the 2 finger-block pairs, found {len(pairs)}")
@@ -68,6 +73,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=40, help="episodes per set")
     p.add_argument("--out", default="benchmarks/results/fit_contact_push.json")
     args = p.parse_args(argv)
+    from envs import parity, scripted  # only now: a bad flag costs no JAX start-up
+
     base = envs.make(args.task)
     now = tuple(
         float(x) for x in base.mj_model.pair_solimp[finger_block_pairs(base.mj_model)[0], :2]

@@ -20,10 +20,7 @@ import argparse
 import json
 import time
 
-import jax
-import jax.numpy as jnp
 import numpy as np
-from scipy.optimize import minimize
 
 from envs import reference
 from sicm_jax import cli
@@ -47,6 +44,9 @@ def stock_episodes(task: str, seed: int) -> list[dict]:
 
 def make_error_fn(task: str, episodes: list[dict]):
     """Mean/max grip-site error of open-loop replays, as a jitted function of the params."""
+    import jax
+    import jax.numpy as jnp
+
     env = envs.make(task)
     m = env.mj_model
     slide = int(m.jnt_dofadr[m.joint("robot0:grip_slide_x").id])
@@ -108,6 +108,9 @@ def main() -> None:
     p.add_argument("--iters", type=int, default=250)
     p.add_argument("--out", default="benchmarks/results/fit_gripper.json")
     args = p.parse_args()
+    import jax.numpy as jnp  # only now: a bad flag costs no JAX start-up
+    from scipy.optimize import minimize
+
     t0 = time.time()
     fns = {"train": [], "test": []}
     for task in TASKS:

@@ -25,10 +25,9 @@ import os
 import sys
 import tempfile
 
-import jax
 import report
 
-from sicm_jax import cli, preset, runner
+from sicm_jax import cli, preset
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -43,6 +42,10 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.seeds < 1 or args.cycles < 10 or args.cycles % 10:
         p.error("--seeds must be >= 1 and --cycles a multiple of 10 (a test round every 10)")
+    import jax  # only now: a bad flag costs no JAX start-up
+
+    from sicm_jax import runner
+
     test_every = 10
     config = preset(
         args.method,

@@ -42,16 +42,10 @@ import os
 import platform
 import sys
 
-import jax
-import jax.numpy as jnp
 import report
 from _timing import best_time
 
-from sicm_jax import buffer as buffer_lib
-from sicm_jax import cli, her, make_train, preset
-from sicm_jax import normalizer as norm
-from sicm_jax.learners.base import gradient_step
-from sicm_jax.rollout import run_episodes
+from sicm_jax import cli, preset
 
 UPDATES = 40  # per paper cycle
 
@@ -70,6 +64,9 @@ def timed(fn, args, calls: int, repeats: int) -> tuple[float, float]:
 
 def matmul_limits(repeats: int) -> list[dict]:
     """This machine's dot rates at the networks' layer shape (batch 1024, width 256)."""
+    import jax
+    import jax.numpy as jnp
+
     rows = []
     k1, k2 = jax.random.split(jax.random.PRNGKey(0))
     a = jax.random.normal(k1, (1024, 256))
@@ -93,6 +90,15 @@ def matmul_limits(repeats: int) -> list[dict]:
 def profile(args) -> tuple[list[dict], dict]:
     if not args.method.startswith("ddpg"):
         raise SystemExit("error: --method must be a DDPG method (the parts are DDPG's losses)")
+    import jax
+    import jax.numpy as jnp
+
+    from sicm_jax import buffer as buffer_lib
+    from sicm_jax import her, make_train
+    from sicm_jax import normalizer as norm
+    from sicm_jax.learners.base import gradient_step
+    from sicm_jax.rollout import run_episodes
+
     cfg = preset(
         args.method,
         env=args.env,
@@ -232,6 +238,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.seeds < 1 or args.calls < 1 or args.repeats < 1:
         p.error("--seeds, --calls and --repeats must be >= 1")
+    import jax  # only now: a bad flag costs no JAX start-up
+
     limits = matmul_limits(args.repeats)
     for r in limits:
         print(f"limit: {r['limit']:30s} {r['ms']:.3f} ms  {r['gflop_s']:.0f} GFLOP/s", flush=True)

@@ -42,11 +42,10 @@ import json
 import math
 import sys
 
-import jax
 import numpy as np
 import report
 
-from sicm_jax import cli, make_train, preset
+from sicm_jax import cli, preset
 
 
 def gradient_bytes(env: str, method: str) -> tuple[int, int]:
@@ -54,6 +53,10 @@ def gradient_bytes(env: str, method: str) -> tuple[int, int]:
     the networks its learner and S-ICM train, counted from their initial parameters.
     The learner averages its gradients and metrics in one all-reduce, S-ICM in
     another (sicm_jax.optim.pmean_tree)."""
+    import jax
+
+    from sicm_jax import make_train
+
     trainer = make_train(preset(method, env=env, schedule="paper", buffer_size=10_000)).trainer
     state = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
     trained = [getattr(state.learner, name) for name in ("actor", "critic")]
@@ -108,6 +111,8 @@ def main(argv: list[str] | None = None) -> int:
     singles = [r for r in measured["rows"] if r.get("workers", 1) == 1]
     if not singles:
         p.error(f"{args.measured} has no 1-worker row")
+    import jax  # only now: a bad flag or --measured file costs no JAX start-up
+
     bandwidth = args.bandwidth_gbps * 1e9 / 8
     latency = args.latency_us * 1e-6
     rows, lines = [], []

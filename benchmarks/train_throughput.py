@@ -41,12 +41,10 @@ import sys
 import tempfile
 import time
 
-import jax
 import report
 
-from sicm_jax import cli, make_train, preset
+from sicm_jax import cli, preset
 from sicm_jax.launch import free_port
-from sicm_jax.train import over_seeds, seed_batching
 
 LAYOUTS = [(1, 1), (2, 1), (2, 2)]  # (workers, processes)
 
@@ -61,6 +59,11 @@ def time_cycles(
     repeats: int,
     how: str | None = None,
 ) -> float:
+    import jax
+
+    from sicm_jax import make_train
+    from sicm_jax.train import over_seeds
+
     cfg = preset(
         method,
         env=env,
@@ -89,6 +92,8 @@ def _share(x: float) -> str:
 
 
 def _measure(args) -> list[dict]:
+    from sicm_jax.train import seed_batching
+
     rows = []
     for env in args.envs:
         for method in args.methods:
@@ -183,6 +188,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--process-id", type=int, default=0, help=argparse.SUPPRESS)
     p.add_argument("--result", default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    import jax  # only now: a bad flag costs no JAX start-up
+
     if args.result is not None:  # a child of --scaling: measure, process 0 reports
         from sicm_jax import distributed
 

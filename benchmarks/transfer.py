@@ -23,8 +23,6 @@ import envs  # noqa: F401  (XLA flags and log level: before JAX loads)
 import sys
 
 import _policy_args
-import jax
-import jax.numpy as jnp
 import numpy as np
 import report
 
@@ -40,6 +38,9 @@ def initial_conditions(env_id: str, episodes: int, seed: int) -> list[dict]:
 
 
 def mjx_success(policy: Policy, task: str, first: list[dict]) -> np.ndarray:
+    import jax  # here: a bad flag or policy file costs no JAX start-up
+    import jax.numpy as jnp
+
     env = envs.make(task)
     goals = jnp.asarray(np.stack([o["desired_goal"] for o in first]), jnp.float32)
     if env.config.has_object:

@@ -20,6 +20,7 @@ from typing import Any
 
 from envs import platform as _platform  # noqa: F401  (XLA flags before JAX starts)
 from envs.registry import GYM_IDS, NAMES
+from sicm_jax import run_dir
 from sicm_jax.cli import CheckpointWriteError, RunInterrupted, first_line, report_interrupt
 from sicm_jax.config import LEARNER_NAMES, SCHEDULES, TrainConfig
 from sicm_jax.distributed import DistributedError, ProcessGroup
@@ -199,6 +200,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config, options = parse(argv)
     except UsageError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    try:  # before JAX loads: a wrong out_dir is refused at once (the runner asks again)
+        run_dir.check_before_start(options["out_dir"], config)
+    except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     if options["group"].active:

@@ -37,7 +37,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from envs import parallel
-from sicm_jax import distributed, export, program_cache
+from sicm_jax import distributed, export, program_cache, run_dir
 from sicm_jax.checkpoint import Checkpointer, PartialEpoch, best_epoch
 from sicm_jax.cli import RunInterrupted
 from sicm_jax.config import TrainConfig
@@ -57,10 +57,6 @@ CRASH_ENV = "SICM_CRASH_AFTER_CHUNKS"
 KILL_ENV = "SICM_KILL_DURING"
 # benchmarks/compile_time.py: write wall-clock times of the run's milestones (JSON) here.
 TIMINGS_ENV = "SICM_TIMINGS"
-# Fields that may change between a run and its continuation in the same out_dir: when
-# it ends. Extending `epochs` keeps what was fixed at the start (PER's beta horizon,
-# pinned in config.json) and grows the replay allocation exactly (Trainer.grow).
-RESUMABLE_CHANGES = {"epochs", "stop_at_success", "stop_patience"}
 
 
 @dataclasses.dataclass
@@ -73,40 +69,16 @@ class RunResult:
     checkpoints_lost: bool = False  # finished before, its checkpoints no longer on disk
 
 
-def _saved_config(out_dir: str) -> TrainConfig | None:
-    path = os.path.join(out_dir, "config.json")
-    if not os.path.exists(path):
-        return None
-    with open(path) as f:
-        return TrainConfig.from_dict(json.load(f))
-
-
 def pin_start(config: TrainConfig, out_dir: str, resuming: bool) -> TrainConfig:
     """The config with what is fixed when a run starts filled in: PER's beta horizon
     (`per_beta_updates`) is the run's planned length when it starts, and stays that on
     every resume, also one that extends `epochs`."""
     if config.per_beta_updates is not None:
         return config
-    old = _saved_config(out_dir) if resuming else None
+    old = run_dir.saved_config(out_dir) if resuming else None
     if old is not None and old.per_beta_updates is not None:
         return dataclasses.replace(config, per_beta_updates=old.per_beta_updates)
     return dataclasses.replace(config, per_beta_updates=config.beta_updates)
-
-
-def _check_same_run(out_dir: str, config: TrainConfig, ignore: set[str] = frozenset()) -> None:
-    old = _saved_config(out_dir)
-    if old is None:
-        return
-    old = old.to_dict()
-    new = config.to_dict()
-    skip = RESUMABLE_CHANGES | set(ignore)
-    diff = {k: (old.get(k), new[k]) for k in new if old.get(k) != new[k] and k not in skip}
-    if diff:
-        lines = ", ".join(f"{k}: {a!r} -> {b!r}" for k, a, b in ((k, *v) for k, v in diff.items()))
-        raise ValueError(
-            f"{out_dir} holds a run with a different config ({lines}); resume it with the same "
-            "settings or choose another out_dir"
-        )
 
 
 def _check_same_env(out_dir: str, env: Any, saved: bool, verbose: bool) -> dict[str, Any]:
@@ -356,7 +328,7 @@ def _finished_without_checkpoints(
     if not recorded or recorded[-1]["epoch"] <= start + 1:
         return None
     config = pin_start(config, out_dir, resuming=True)
-    _check_same_run(out_dir, config)
+    run_dir.check_same_run(out_dir, config)
     last = recorded[-1]["epoch"]
     stopped = stop_reason(recorded, config)  # by today's rule, as a resume decides it
     if stopped or last >= config.epochs:
@@ -421,14 +393,12 @@ def run(
     # Several processes (sicm_jax.distributed) run this same function; process 0 writes
     # the files, orbax writes checkpoints from all of them.
     primary = distributed.is_primary()
-    if os.path.exists(out_dir) and not os.path.isdir(out_dir):
-        raise ValueError(f"out_dir {out_dir} is a file, not a directory")
+    run_dir.check_usable(out_dir)
     try:
         os.makedirs(out_dir, exist_ok=True)
     except OSError as e:
         raise ValueError(f"cannot create out_dir {out_dir}: {e.strerror}") from None
-    if not os.access(out_dir, os.W_OK):
-        raise ValueError(f"out_dir {out_dir} is not writable")
+    run_dir.check_usable(out_dir)
     ckpt = Checkpointer(os.path.join(out_dir, "checkpoints"), keep=keep_checkpoints)
     start = ckpt.latest_epoch() or 0
     metrics_path = os.path.join(out_dir, "metrics.jsonl")
@@ -446,7 +416,8 @@ def run(
     partial = PartialEpoch(os.path.join(out_dir, "partial_epoch"))
     try:
         # Nothing has run yet (no checkpoint): what is fixed at the start is decided anew.
-        _check_same_run(out_dir, config, ignore=set() if start else {"per_beta_updates"})
+        ignore = frozenset() if start else run_dir.PINNED_AT_START
+        run_dir.check_same_run(out_dir, config, ignore=ignore)
         trainer = make_train(config).trainer
         saved = bool(start) or partial.position() is not None
         env_record = _check_same_env(out_dir, trainer.env, saved, verbose=primary)

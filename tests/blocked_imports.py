@@ -22,10 +22,10 @@ def prelude(blocked: tuple[str, ...] = HEAVY) -> str:
 PRELUDE = prelude()
 
 
-def run_blocked(target: str, argv: list[str], blocked: tuple[str, ...] = HEAVY, cwd: str = ROOT):
-    """`python -m target *argv` (or `python target *argv` for a .py path, with its folder
-    on sys.path as a script has) in a subprocess where importing `blocked` fails."""
-    import subprocess
+def blocked_argv(target: str, argv: list[str], blocked: tuple[str, ...] = HEAVY) -> list[str]:
+    """[python, -c, code] that runs `python -m target *argv` (or `python target *argv` for
+    a .py path, with its folder on sys.path as a script has) where importing `blocked`
+    fails."""
     import sys
 
     if target.endswith(".py"):
@@ -36,6 +36,13 @@ def run_blocked(target: str, argv: list[str], blocked: tuple[str, ...] = HEAVY, 
     else:
         run = f"runpy.run_module({target!r}, run_name='__main__')\n"
     code = prelude(blocked) + f"import runpy\nsys.argv = [{target!r}, *{list(argv)!r}]\n" + run
+    return [sys.executable, "-c", code]
+
+
+def run_blocked(target: str, argv: list[str], blocked: tuple[str, ...] = HEAVY, cwd: str = ROOT):
+    """`blocked_argv(target, argv, blocked)` run in a subprocess in `cwd`."""
+    import subprocess
+
     return subprocess.run(
-        [sys.executable, "-c", code], cwd=cwd, capture_output=True, text=True, timeout=120
+        blocked_argv(target, argv, blocked), cwd=cwd, capture_output=True, text=True, timeout=120
     )

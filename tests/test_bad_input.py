@@ -13,7 +13,7 @@ import sys
 
 import numpy as np
 import pytest
-from blocked_imports import HEAVY, run_blocked
+from blocked_imports import HEAVY, blocked_argv, run_blocked
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -77,6 +77,17 @@ def _build_cases(tmp: str) -> list[tuple[str, list[str], str]]:
     """(id, argv after python, expected message fragment). Files are made here."""
     run = [sys.executable, "-m", "sicm_jax.run", "env=reach", "schedule=ci"]
     deploy = [sys.executable, "-m", "sicm_jax.deploy"]
+
+    def run_jax_free(*argv: str) -> list[str]:
+        """sicm_jax.run with the heavy libraries unimportable: it checks the run
+        directory (a file, another run's) before loading them."""
+        return blocked_argv("sicm_jax.run", [*run[3:], *argv])
+
+    def benchmark(script: str, *argv: str) -> list[str]:
+        """The script refusing its arguments with the heavy libraries unimportable: it
+        checks them before loading JAX, MuJoCo, flax, optax, orbax or scipy."""
+        return blocked_argv(f"benchmarks/{script}", list(argv), (*HEAVY, "scipy"))
+
     good = write_policy(os.path.join(tmp, "good"))
     out = os.path.join(tmp, "run_out")  # must stay absent
     a_file = os.path.join(tmp, "a_file")
@@ -143,7 +154,7 @@ def _build_cases(tmp: str) -> list[tuple[str, list[str], str]]:
         ("run-method", run + ["method=ppo_her", f"out_dir={out}"], "unknown method 'ppo_her'"),
         ("run-no-equals", run + ["reach", f"out_dir={out}"], "expected key=value"),
         ("run-too-many-workers", run + ["n_workers=4", f"out_dir={out}"], "only 2 devices"),
-        ("run-out-dir-is-file", run + [f"out_dir={a_file}"], "is a file"),
+        ("run-out-dir-is-file", run_jax_free(f"out_dir={a_file}"), "is a file"),
         (
             "run-process-without-coordinator",
             run + ["num_processes=2", f"out_dir={out}"],
@@ -183,7 +194,7 @@ def _build_cases(tmp: str) -> list[tuple[str, list[str], str]]:
         ),
         (
             "run-different-config",
-            run + ["method=ddpg_her_sicm", f"out_dir={existing}"],
+            run_jax_free("method=ddpg_her_sicm", f"out_dir={existing}"),
             "different config",
         ),
         # --- python -m sicm_jax.deploy
@@ -209,18 +220,18 @@ def _build_cases(tmp: str) -> list[tuple[str, list[str], str]]:
         ("plot-not-a-run", [sys.executable, "-m", "sicm_jax.plot", tmp], "not a run directory"),
         (
             "benchmark-bad-choice",
-            [sys.executable, "benchmarks/table1.py", "--envs", "slide"],
+            benchmark("table1.py", "--envs", "slide"),
             "invalid choice: 'slide'",
         ),
         (
             "benchmark-missing-test-file",
-            [sys.executable, "benchmarks/test_suite_time.py", "--tests", "tests/no_such.py"],
+            benchmark("test_suite_time.py", "--tests", "tests/no_such.py"),
             "no such test file",
         ),
         *[
             (
                 f"benchmark-{name[:-3]}-unknown-flag",
-                [sys.executable, f"benchmarks/{name}", "--no-such-flag"],
+                benchmark(name, "--no-such-flag"),
                 "error: ",  # the flag, or a missing positional argument, named
             )
             for name in sorted(os.listdir(os.path.join(ROOT, "benchmarks")))
@@ -306,13 +317,8 @@ def test_an_unwritable_run_directory_exits_2_before_anything_is_written(tmp_path
     if not _lock(out):
         pytest.skip("cannot make a directory unwritable here (root without chattr +i)")
     try:
-        r = subprocess.run(
-            [sys.executable, "-m", "sicm_jax.run", "env=reach", "schedule=ci", f"out_dir={out}"],
-            cwd=ROOT,
-            capture_output=True,
-            text=True,
-            timeout=300,
-        )
+        # with JAX and MuJoCo unimportable: the directory is checked before they load
+        r = run_blocked("sicm_jax.run", ["env=reach", "schedule=ci", f"out_dir={out}"])
         assert r.returncode == 2 and "is not writable" in r.stderr, r.stderr[-600:]
         lines = [line for line in r.stderr.splitlines() if line.strip()]
         assert "Traceback" not in r.stderr and len(lines) == 1 and os.listdir(out) == []
