@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from file_order import heaviest_files_first
+from worker_exit import pytest_unconfigure  # noqa: F401  (the hook, here to be found)
 
 from envs import parity, reference
 
