@@ -398,7 +398,7 @@ def run(
         os.makedirs(out_dir, exist_ok=True)
     except OSError as e:
         raise ValueError(f"cannot create out_dir {out_dir}: {e.strerror}") from None
-    run_dir.check_usable(out_dir)
+    run_dir.check_usable(out_dir)  # now a directory: one this process may write in
     ckpt = Checkpointer(os.path.join(out_dir, "checkpoints"), keep=keep_checkpoints)
     start = ckpt.latest_epoch() or 0
     metrics_path = os.path.join(out_dir, "metrics.jsonl")
