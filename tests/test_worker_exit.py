@@ -1,6 +1,7 @@
-"""tests/worker_exit.py: the workers of a pytest-xdist run leave without running the
-exit handlers, and the run still reports each test's outcome and fails when one
-failed (a real pytest run of a small project with two workers)."""
+"""tests/worker_exit.py: the workers of a pytest-xdist run leave without JAX's exit-time
+clean-up, run their other exit handlers, and the run still reports each test's
+outcome and fails when one failed (a real pytest run of a small project with two
+workers)."""
 
 from __future__ import annotations
 
@@ -11,14 +12,19 @@ from inner_pytest import run_project
 CONFTEST = """
 import atexit, os
 
+import jax
+import jax._src.api as api
+
 from worker_exit import pytest_unconfigure  # noqa: F401
 
-def _mark():
+def _mark(what):
     name = os.environ.get("PYTEST_XDIST_WORKER", "controller")
-    with open(os.path.join(os.environ["MARKS"], name), "w") as f:
-        f.write("exit handlers ran")
+    with open(os.path.join(os.environ["MARKS"], f"{name} {what}"), "w") as f:
+        f.write(what)
 
-atexit.register(_mark)
+atexit.register(_mark, "exit handler")
+# JAX's clean-up (registered when jax loaded) calls clear_caches: mark it if it runs
+api.clear_caches = lambda: _mark("jax clean-up")
 """
 
 TESTS = """
@@ -30,7 +36,7 @@ def test_fails():
 """
 
 
-def test_workers_skip_the_exit_handlers_and_the_run_keeps_its_outcome(tmp_path):
+def test_workers_skip_jax_clean_up_run_the_other_exit_handlers_and_keep_the_outcome(tmp_path):
     here = os.path.dirname(os.path.abspath(__file__))
     project, marks = tmp_path / "project", tmp_path / "marks"
     project.mkdir()
@@ -47,5 +53,9 @@ def test_workers_skip_the_exit_handlers_and_the_run_keeps_its_outcome(tmp_path):
     out = res.stdout + res.stderr
     assert res.returncode == 1, out[-3000:]
     assert "2 failed, 2 passed" in out and "the failure the controller must report" in out, out
-    # the controller ran its exit handlers; neither worker did
-    assert sorted(os.listdir(marks)) == ["controller"], sorted(os.listdir(marks))
+    assert sorted(os.listdir(marks)) == [
+        "controller exit handler",
+        "controller jax clean-up",  # the controller exits as usual
+        "gw0 exit handler",
+        "gw1 exit handler",
+    ], sorted(os.listdir(marks))
