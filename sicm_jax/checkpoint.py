@@ -68,6 +68,21 @@ def _drop_closed_loop_errors() -> None:
     sys.unraisablehook = hook
 
 
+def _write_replicated_arrays_whole() -> None:
+    """Orbax splits each replicated array (a multi-worker run's parameters, optimiser
+    states, normalisers) between its replicas to write it in parallel, slicing every
+    leaf on its device first: one eager dispatch per leaf and replica, 186 per save of
+    a 2-worker Reach run, which took 0.35 of each save's 0.66 s (cProfile). The state's
+    replicated leaves are small; each is written whole by its first replica instead
+    (the same files, the same restore). Orbax's handler registry is global: this
+    replaces its jax.Array handler for the process, once."""
+    current = ocp.type_handlers.get_type_handler(jax.Array)
+    if getattr(current, "_use_replica_parallel", False):
+        ocp.type_handlers.register_type_handler(
+            jax.Array, ocp.type_handlers.ArrayHandler(use_replica_parallel=False), override=True
+        )
+
+
 def best_epoch(history: list[dict[str, Any]]) -> int | None:
     """The epoch with the highest mean test success (the later one of a tie: more
     training at the same measured success)."""
@@ -82,6 +97,7 @@ class Checkpointer:
             raise ValueError(f"keep_checkpoints must be >= 1, got {keep}")
         self.directory = os.path.abspath(directory)
         self.keep = keep
+        _write_replicated_arrays_whole()
         self.manager = ocp.CheckpointManager(
             self.directory,
             options=ocp.CheckpointManagerOptions(create=True, enable_async_checkpointing=False),
