@@ -72,15 +72,22 @@ def _write_replicated_arrays_whole() -> None:
     """Orbax splits each replicated array (a multi-worker run's parameters, optimiser
     states, normalisers) between its replicas to write it in parallel, slicing every
     leaf on its device first: one eager dispatch per leaf and replica, 186 per save of
-    a 2-worker Reach run, which took 0.35 of each save's 0.66 s (cProfile). The state's
+    a 2-worker Reach run, which took 0.35 of each save's 0.66 s (cProfile, by hand). The state's
     replicated leaves are small; each is written whole by its first replica instead
     (the same files, the same restore). Orbax's handler registry is global: this
     replaces its jax.Array handler for the process, once."""
     current = ocp.type_handlers.get_type_handler(jax.Array)
-    if getattr(current, "_use_replica_parallel", False):
+    if not getattr(current, "_use_replica_parallel", False):
+        return
+    absl = logging.getLogger("absl")
+    level = absl.level
+    absl.setLevel(logging.ERROR)  # orbax warns that it overrides a handler: we mean it
+    try:
         ocp.type_handlers.register_type_handler(
             jax.Array, ocp.type_handlers.ArrayHandler(use_replica_parallel=False), override=True
         )
+    finally:
+        absl.setLevel(level)
 
 
 def best_epoch(history: list[dict[str, Any]]) -> int | None:
