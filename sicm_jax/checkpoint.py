@@ -75,7 +75,8 @@ def _write_replicated_arrays_whole() -> None:
     a 2-worker Reach run, which took 0.35 of each save's 0.66 s (cProfile, by hand). The state's
     replicated leaves are small; each is written whole by its first replica instead
     (the same files, the same restore). Orbax's handler registry is global: this
-    replaces its jax.Array handler for the process, once."""
+    replaces its jax.Array handler for the process, once, whichever of Checkpointer
+    and PartialEpoch is made first."""
     current = ocp.type_handlers.get_type_handler(jax.Array)
     if not getattr(current, "_use_replica_parallel", False):
         return
@@ -182,6 +183,7 @@ class PartialEpoch:
     def __init__(self, directory: str):
         self.directory = os.path.abspath(directory)
         self._tmp = self.directory + ".tmp"
+        _write_replicated_arrays_whole()  # as Checkpointer: this save holds the state too
 
     def position(self) -> dict[str, Any] | None:
         """{"epoch", "chunks", "tests", "wall_time_s", "capacity"} of the saved one, or None."""
