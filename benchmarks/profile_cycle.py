@@ -91,13 +91,9 @@ def profile(args) -> tuple[list[dict], dict]:
     if not args.method.startswith("ddpg"):
         raise SystemExit("error: --method must be a DDPG method (the parts are DDPG's losses)")
     import jax
-    import jax.numpy as jnp
 
-    from sicm_jax import buffer as buffer_lib
-    from sicm_jax import her, make_train
-    from sicm_jax import normalizer as norm
+    from sicm_jax import make_train
     from sicm_jax.learners.base import gradient_step
-    from sicm_jax.rollout import run_episodes
 
     cfg = preset(
         args.method,
@@ -107,8 +103,7 @@ def profile(args) -> tuple[list[dict], dict]:
         buffer_size=args.buffer_size,
     )
     tr = make_train(cfg).trainer
-    c, env, learner, sampler, sicm = tr.config, tr.env, tr.learner, tr.sampler, tr.sicm
-    seeds = c.seeds
+    learner, sicm, seeds = tr.learner, tr.sicm, tr.config.seeds
     vm = jax.vmap
 
     # a state a few cycles in: the buffer holds episodes to sample from
@@ -121,30 +116,22 @@ def profile(args) -> tuple[list[dict], dict]:
     tree = jax.tree.map(lambda x: x[:, 0], state.tree)
     keys = jax.random.split(jax.random.PRNGKey(1), seeds)
 
-    def rollout(s, k):
-        def explore(obs, kk):
-            x = tr.obs_goal(s, obs["observation"], obs["desired_goal"])
-            return learner.explore(s.learner, x, kk)
+    # The trainer's own parts, on one worker's state (n_workers=1: no collectives).
+    def local(s, b, t):
+        return s.replace(buffer=b, tree=t)
 
-        return run_episodes(env, explore, k, tr.local_envs)
+    def rollout(s, k):
+        return tr._collect(s, k)
 
     episodes, _ = vm(rollout)(state, keys)
 
     def store(s, b, t, eps, k):
-        b, slots = buffer_lib.add(b, eps, k)
-        new = (slots[:, None] * tr.horizon + jnp.arange(tr.horizon)[None]).reshape(-1)
-        t = sampler.insert(t, new)
-        fresh = buffer_lib.Buffer(data=eps, size=jnp.asarray(tr.local_envs))
-        smp = her.sample(fresh, k, tr.local_envs * tr.horizon, c.future_p, env.compute_reward)
-        o = norm.update(s.obs_norm, jnp.clip(smp["obs"], -c.clip_obs, c.clip_obs), c.norm_eps)
-        g = norm.update(s.goal_norm, jnp.clip(smp["goal"], -c.clip_obs, c.clip_obs), c.norm_eps)
-        return b, t, o, g
+        k_buf, k_norm = jax.random.split(k)
+        s = tr._normalise(tr._store(local(s, b, t), eps, k_buf), eps, k_norm)
+        return s.buffer, s.tree, s.obs_norm, s.goal_norm
 
     def sample(s, b, t, k):
-        k_idx, k_rel = jax.random.split(k)
-        ep, ti, weight = sampler.sample(b, t, k_idx, tr.local_batch, s.updates)
-        r = her.relabel(b, k_rel, ep, ti, c.future_p, env.compute_reward)
-        x, x_next = tr.obs_goal(s, r["obs"], r["goal"]), tr.obs_goal(s, r["next_obs"], r["goal"])
+        r, x, x_next, (_, _, weight) = tr._sample(local(s, b, t), t, k, s.updates)
         return {
             "obs": x,
             "action": r["action"],

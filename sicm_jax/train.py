@@ -224,20 +224,29 @@ class Trainer:
         )
         return state.replace(obs_norm=obs_norm, goal_norm=goal_norm)
 
+    def _sample(
+        self, state: TrainState, tree: Any, key: jax.Array, n: jax.Array
+    ) -> tuple[dict, jax.Array, jax.Array, tuple]:
+        """A minibatch before the reward hook: the sampler's transitions from
+        `state.buffer` (after `n` updates: PER's beta), HER-relabelled, and the learner's
+        inputs o || g and o' || g: (relabelled, x, x_next, (episode, step, weight))."""
+        c = self.config
+        k_idx, k_rel = jax.random.split(key)
+        ep, t, weight = self.sampler.sample(state.buffer, tree, k_idx, self.local_batch, n)
+        b = her.relabel(state.buffer, k_rel, ep, t, c.future_p, self.env.compute_reward)
+        x = self.obs_goal(state, b["obs"], b["goal"])
+        x_next = self.obs_goal(state, b["next_obs"], b["goal"])
+        return b, x, x_next, (ep, t, weight)
+
     def _minibatch_step(
         self, state: TrainState, carry: tuple, key: jax.Array
     ) -> tuple[tuple, dict[str, jax.Array]]:
         """One minibatch: the sampler picks transitions, HER relabels them, the reward
         hook adds its bonus (S-ICM's, or none), the learner updates, the sampler takes
         back |TD|. `state` is the cycle's, after storing and normalising."""
-        c, env, buf = self.config, self.env, state.buffer
         learner, icm, tree, n = carry
-        k_idx, k_rel = jax.random.split(key)
-        k_learn = jax.random.fold_in(key, 1)  # apart from k_idx, k_rel: DDPG unchanged
-        ep, t, weight = self.sampler.sample(buf, tree, k_idx, self.local_batch, n)
-        b = her.relabel(buf, k_rel, ep, t, c.future_p, env.compute_reward)
-        x = self.obs_goal(state, b["obs"], b["goal"])
-        x_next = self.obs_goal(state, b["next_obs"], b["goal"])
+        k_learn = jax.random.fold_in(key, 1)  # apart from _sample's keys: DDPG unchanged
+        b, x, x_next, (ep, t, weight) = self._sample(state, tree, key, n)
         metrics = {"extrinsic_reward": jnp.mean(b["reward"]), **self.sampler.metrics(n)}
         icm, reward, m_bonus, nan_bonus = self.bonus(
             icm, x, b["action"], x_next, b["reward"], self._axis
