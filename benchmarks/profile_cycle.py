@@ -131,7 +131,8 @@ def profile(args) -> tuple[list[dict], dict]:
         return s.buffer, s.tree, s.obs_norm, s.goal_norm
 
     def sample(s, b, t, k):
-        r, x, x_next, (_, _, weight) = tr._sample(local(s, b, t), t, k, s.updates)
+        keys = tuple(jax.random.split(k))
+        r, x, x_next, (_, _, weight) = tr._sample(local(s, b, t), t, keys, s.updates)
         return {
             "obs": x,
             "action": r["action"],

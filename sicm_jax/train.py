@@ -225,13 +225,14 @@ class Trainer:
         return state.replace(obs_norm=obs_norm, goal_norm=goal_norm)
 
     def _sample(
-        self, state: TrainState, tree: Any, key: jax.Array, n: jax.Array
+        self, state: TrainState, tree: Any, keys: tuple[jax.Array, jax.Array], n: jax.Array
     ) -> tuple[dict, jax.Array, jax.Array, tuple]:
         """A minibatch before the reward hook: the sampler's transitions from
         `state.buffer` (after `n` updates: PER's beta), HER-relabelled, and the learner's
-        inputs o || g and o' || g: (relabelled, x, x_next, (episode, step, weight))."""
+        inputs o || g and o' || g: (relabelled, x, x_next, (episode, step, weight)).
+        `keys`: the sampler's and the relabelling's."""
         c = self.config
-        k_idx, k_rel = jax.random.split(key)
+        k_idx, k_rel = keys
         ep, t, weight = self.sampler.sample(state.buffer, tree, k_idx, self.local_batch, n)
         b = her.relabel(state.buffer, k_rel, ep, t, c.future_p, self.env.compute_reward)
         x = self.obs_goal(state, b["obs"], b["goal"])
@@ -245,8 +246,9 @@ class Trainer:
         hook adds its bonus (S-ICM's, or none), the learner updates, the sampler takes
         back |TD|. `state` is the cycle's, after storing and normalising."""
         learner, icm, tree, n = carry
-        k_learn = jax.random.fold_in(key, 1)  # apart from _sample's keys: DDPG unchanged
-        b, x, x_next, (ep, t, weight) = self._sample(state, tree, key, n)
+        k_idx, k_rel = jax.random.split(key)
+        k_learn = jax.random.fold_in(key, 1)  # apart from k_idx, k_rel: DDPG unchanged
+        b, x, x_next, (ep, t, weight) = self._sample(state, tree, (k_idx, k_rel), n)
         metrics = {"extrinsic_reward": jnp.mean(b["reward"]), **self.sampler.metrics(n)}
         icm, reward, m_bonus, nan_bonus = self.bonus(
             icm, x, b["action"], x_next, b["reward"], self._axis
