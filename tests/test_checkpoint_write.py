@@ -40,11 +40,12 @@ def test_replicated_arrays_are_written_whole_and_either_way_restores_exactly(tmp
     absl = logging.getLogger("absl")
     level = absl.level
     absl.setLevel(logging.ERROR)  # orbax warns of the override
-    # orbax's own handler, as checkpoints were written before: split between replicas
-    ocp.type_handlers.register_type_handler(
-        jax.Array, ocp.type_handlers.ArrayHandler(use_replica_parallel=True), override=True
-    )
-    absl.setLevel(level)
+    try:  # orbax's own handler, as checkpoints were written before: split between replicas
+        ocp.type_handlers.register_type_handler(
+            jax.Array, ocp.type_handlers.ArrayHandler(use_replica_parallel=True), override=True
+        )
+    finally:
+        absl.setLevel(level)
     before.save(1, state)
     ours = Checkpointer(str(tmp_path / "whole"))  # puts its own handler back
     assert ocp.type_handlers.get_type_handler(jax.Array)._use_replica_parallel is False
