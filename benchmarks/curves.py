@@ -93,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     partial = any(ex.is_partial(r) for r in runs)
     env = runs[0]["env"]
-    title = f"{experiment['name']}: MJX Fetch {env}" + (" (PARTIAL budget)" if partial else "")
+    title = f"{experiment['name']}: MJX Fetch {env}" + ("\n(PARTIAL budget)" if partial else "")
     png = args.out or os.path.join(args.root, f"{experiment['name']}.png")
     out = plot(dirs, png, title, labels)
     print(f"wrote {out}")
