@@ -51,6 +51,13 @@ def main(argv: list[str] | None = None) -> int:
         "held this many consecutive test rounds, as benchmarks/table1.py does",
     )
     p.add_argument(
+        "--by-seed",
+        action="store_true",
+        help="run each seed of a cell alone (RUN/seed{k}/), one after another, and write the "
+        "cell's log from theirs once all have finished; a cell that has a seed's directory "
+        "always goes on this way",
+    )
+    p.add_argument(
         "--no-stop", action="store_true", help="run every planned epoch, even past the threshold"
     )
     p.add_argument("--collect-only", action="store_true")
@@ -74,14 +81,12 @@ def main(argv: list[str] | None = None) -> int:
     refused = 0
     if not args.collect_only:
         # JAX and MuJoCo load here, once the arguments are known to be good
-        from sicm_jax.runner import run_or_report
+        from sicm_jax.runner import run_cell
 
         try:
             for r in runs:
                 stop = {} if args.no_stop else ex.stop_options(experiment, r, args.patience)
-                refused += not run_or_report(
-                    ex.run_config({**r, **stop}), ex.run_dir(args.root, r), args.quiet
-                )
+                refused += not run_cell(r, stop, args.root, args.quiet, args.by_seed)
         except cli.RunInterrupted as e:  # saved at a chunk boundary: the same command resumes
             command = ["python", "benchmarks/curves.py", *(sys.argv[1:] if argv is None else argv)]
             return cli.report_interrupt(e, command)

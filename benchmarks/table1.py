@@ -2,7 +2,7 @@
 success rate (Reach 100%, Push 100%, PickAndPlace 97.5%; mean over seeds).
 
 Runs (or collects, if already finished) the grid of experiments/table1.json, one
-vmapped multi-seed program per env and method, resumably: re-running picks up every
+multi-seed program per env and method (or, with --by-seed, one per seed), resumably: re-running picks up every
 run where it stopped. A run stops once its mean-over-seeds test success has held the
 threshold for --patience (2) consecutive test rounds, or at its epochs (the paper's,
 or --epochs). Then writes a markdown table with the paper's numbers beside ours (the
@@ -12,6 +12,7 @@ crossings), the ratios S-ICM/HER and PER/HER, and the compute time per method.
     python benchmarks/table1.py                                  # the full paper grid
     python benchmarks/table1.py --envs reach --epochs 10         # partial: labelled so
     python benchmarks/table1.py --collect-only                   # just rebuild the table
+    python benchmarks/table1.py --envs pick_and_place --seeds 3 --by-seed   # a seed at a time
 """
 
 from __future__ import annotations
@@ -301,6 +302,13 @@ def main(argv: list[str] | None = None) -> int:
         help="stop a run once the threshold held this many consecutive test rounds",
     )
     p.add_argument(
+        "--by-seed",
+        action="store_true",
+        help="run each seed of a cell alone (RUN/seed{k}/), one after another, and write the "
+        "cell's log from theirs once all have finished; a cell that has a seed's directory "
+        "always goes on this way",
+    )
+    p.add_argument(
         "--no-stop", action="store_true", help="run every planned epoch, even past the threshold"
     )
     p.add_argument("--root", default="results", help="where runs/ and the tables go")
@@ -315,16 +323,14 @@ def main(argv: list[str] | None = None) -> int:
     refused = 0
     if not args.collect_only:
         # JAX and MuJoCo load here, once the arguments are known to be good
-        from sicm_jax.runner import run_or_report
+        from sicm_jax.runner import run_cell
 
         try:
             for r in experiment["runs"]:
                 if r["env"] in args.envs and r["method"] in args.methods:
                     r = budget.apply(r)
                     stop = {} if args.no_stop else ex.stop_options(experiment, r, args.patience)
-                    refused += not run_or_report(
-                        ex.run_config({**r, **stop}), ex.run_dir(args.root, r), args.quiet
-                    )
+                    refused += not run_cell(r, stop, args.root, args.quiet, args.by_seed)
         except cli.RunInterrupted as e:  # saved at a chunk boundary: the same command resumes
             command = ["python", "benchmarks/table1.py", *(sys.argv[1:] if argv is None else argv)]
             return cli.report_interrupt(e, command)

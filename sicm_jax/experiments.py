@@ -1,8 +1,12 @@
-"""Paper experiment grids (experiments/*.json): run them resumably, one vmapped
-multi-seed program per (env, method), and read their logs back.
+"""Paper experiment grids (experiments/*.json): run them resumably, one multi-seed
+program per (env, method), and read their logs back.
 
 Used by benchmarks/table1.py and benchmarks/curves.py; the results of every run land
 in ROOT/runs/{env}/{method}/ (config.json, metrics.jsonl, checkpoints/, policies).
+A cell run by seed (`--by-seed`) runs each seed alone in ROOT/runs/{env}/{method}/seed{k}/
+and, once every seed has finished, writes the cell's log there from theirs
+(`write_cell_log`): a seed is a third to a fifth of the cell, so it fits in one session on
+the machine that holds its checkpoints.
 """
 
 from __future__ import annotations
@@ -81,6 +85,131 @@ def stop_options(experiment: dict[str, Any], run: dict[str, Any], patience: int 
 
 def run_dir(root: str, run: dict[str, Any]) -> str:
     return os.path.join(root, "runs", run["env"], run_name(run))
+
+
+def shard_run(run: dict[str, Any], k: int) -> dict[str, Any]:
+    """Seed k of a run as a run of its own: its key is the one the whole run gives seed
+    k (seed + k, `sicm_jax.train.seed_keys`), so it computes what that seed computes in
+    the whole run, up to rounding. No stop rule: it watches the mean over seeds, which
+    one seed alone cannot see, so `merge_shard_logs` applies it afterwards."""
+    return {**run, "seed": run.get("seed", 0) + k, "seeds": 1}
+
+
+def shard_dir(root: str, run: dict[str, Any], k: int) -> str:
+    return os.path.join(run_dir(root, run), f"seed{k}")
+
+
+def is_sharded(root: str, run: dict[str, Any]) -> bool:
+    """Whether the cell runs by seed (its first seed has a directory of its own)."""
+    return os.path.isdir(shard_dir(root, run, 0))
+
+
+def stop_message(rows: list[dict[str, Any]], threshold: float, patience: int) -> str | None:
+    """Why a run stops after these rows (the threshold held `patience` consecutive test
+    rounds, mean over seeds), or None: the text the runner logs as the last row's `stopped`."""
+    i = held_threshold(rows, threshold, patience)
+    if i is None:
+        return None
+    episodes, _ = test_rounds(rows)
+    return (
+        f"mean test success >= {threshold} for {patience} consecutive test rounds "
+        f"(from {int(episodes[i - patience + 1])} to {int(episodes[i])} training episodes)"
+    )
+
+
+_SHARED_FIELDS = ("epoch", "episodes", "env_steps")  # the same in every seed's row
+
+
+def _merge_rows(parts: list[dict[str, Any]]) -> dict[str, Any]:
+    row: dict[str, Any] = {}
+    for key, value in parts[0].items():
+        values = [p.get(key) for p in parts]
+        if key in _SHARED_FIELDS:
+            if len(set(values)) != 1:
+                raise ValueError(f"the seeds' logs disagree on {key!r}: {values}")
+            row[key] = value
+        elif key == "tests":
+            rounds = [[t["episodes"] for t in v] for v in values]
+            if any(r != rounds[0] for r in rounds):
+                raise ValueError(f"the seeds' test rounds differ in epoch {parts[0]['epoch']}")
+            row[key] = [
+                {
+                    "episodes": t["episodes"],
+                    "test_success": [s for v in values for s in v[i]["test_success"]],
+                }
+                for i, t in enumerate(value)
+            ]
+        elif key == "test_success_mean":
+            continue  # recomputed below, over all the seeds
+        elif key == "wall_time_s":  # the seeds ran one after another
+            row[key] = float(sum(values))
+        elif key == "env_steps_per_s":  # all seeds' env steps over their summed wall time
+            walls = [p["wall_time_s"] for p in parts]
+            row[key] = float(sum(r * w for r, w in zip(values, walls)) / sum(walls))
+        elif isinstance(value, list):  # a per-seed metric
+            row[key] = [x for v in values for x in v]
+        else:
+            raise ValueError(f"cannot merge the seeds' field {key!r} ({value!r})")
+    row["test_success_mean"] = float(np.mean(row["test_success"]))
+    order = list(parts[0])  # the key order of the runner's rows
+    return {k: row[k] for k in order if k in row}
+
+
+def merge_shard_logs(
+    logs: list[dict[str, Any]], stop_at_success: float | None = None, stop_patience: int = 2
+) -> dict[str, Any]:
+    """One run's log from its seeds' logs (`read_log` of each `shard_run`, in seed
+    order): the epochs every seed has, each per-seed field in seed order, the test
+    rounds merged, wall times summed (the seeds ran one after another), and the stop rule
+    checked after each epoch as the runner checks it, the log ending where a run of all
+    the seeds together would have stopped."""
+    if not logs:
+        raise ValueError("no seed logs to merge")
+    config = dict(logs[0]["config"])
+    for k, log in enumerate(logs):
+        c = log["config"]
+        if (
+            c["seeds"] != 1
+            or c["seed"] != config["seed"] + k
+            or {**c, "seed": config["seed"]} != config
+        ):
+            raise ValueError(
+                f"seed log {k} is not a one-seed run of the first's config, seed + {k}"
+            )
+    config.update(seeds=len(logs), stop_at_success=stop_at_success, stop_patience=stop_patience)
+    rows: list[dict[str, Any]] = []
+    for parts in zip(*(log["rows"] for log in logs)):
+        rows.append(_merge_rows(list(parts)))
+        stopped = stop_at_success is not None and stop_message(rows, stop_at_success, stop_patience)
+        if stopped:
+            rows[-1]["stopped"] = stopped
+            break
+    return {"config": config, "rows": rows}
+
+
+def write_cell_log(root: str, run: dict[str, Any], stop: dict[str, Any]) -> bool:
+    """Once every seed of a cell run by seed has run its epochs, write the cell's
+    config.json, metrics.jsonl and env.json from theirs (`merge_shard_logs`, `stop`:
+    `stop_options`), where Table I and the figures read a run; False while any has not."""
+    seeds = run_config(run).seeds
+    logs = [read_log(shard_dir(root, run, k)) for k in range(seeds)]
+    if any(log is None or log["rows"][-1]["epoch"] < log["config"]["epochs"] for log in logs):
+        return False
+    envs = set()
+    for k in range(seeds):
+        with open(os.path.join(shard_dir(root, run, k), "env.json")) as f:
+            envs.add(f.read())
+    if len(envs) != 1:
+        raise ValueError(f"the seeds of {run_dir(root, run)} ran on different env physics")
+    cell = merge_shard_logs(logs, **stop)
+    out = run_dir(root, run)
+    with open(os.path.join(out, "config.json"), "w") as f:
+        json.dump(cell["config"], f, indent=2)
+    with open(os.path.join(out, "metrics.jsonl"), "w") as f:
+        f.writelines(json.dumps(row) + "\n" for row in cell["rows"])
+    with open(os.path.join(out, "env.json"), "w") as f:
+        f.write(envs.pop())
+    return True
 
 
 def is_partial(run: dict[str, Any]) -> bool:

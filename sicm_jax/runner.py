@@ -37,11 +37,11 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from envs import parallel
-from sicm_jax import distributed, export, program_cache, run_dir
+from sicm_jax import distributed, experiments, export, program_cache, run_dir
 from sicm_jax.checkpoint import Checkpointer, PartialEpoch, best_epoch
 from sicm_jax.cli import RunInterrupted
 from sicm_jax.config import TrainConfig
-from sicm_jax.experiments import held_threshold, test_rounds
+from sicm_jax.experiments import stop_message
 from sicm_jax.tensorboard_log import TensorBoardLog
 from sicm_jax.train import (
     Trainer,
@@ -356,15 +356,7 @@ def stop_reason(history: list[dict[str, Any]], config: TrainConfig) -> str | Non
     test rounds), or None."""
     if config.stop_at_success is None:
         return None
-    i = held_threshold(history, config.stop_at_success, config.stop_patience)
-    if i is None:
-        return None
-    episodes, _ = test_rounds(history)
-    first = int(episodes[i - config.stop_patience + 1])
-    return (
-        f"mean test success >= {config.stop_at_success} for {config.stop_patience} "
-        f"consecutive test rounds (from {first} to {int(episodes[i])} training episodes)"
-    )
+    return stop_message(history, config.stop_at_success, config.stop_patience)
 
 
 def run(
@@ -686,3 +678,36 @@ def run_or_report(config: TrainConfig, out_dir: str, quiet: bool = False) -> boo
         print(f"error: {e}; skipped", file=sys.stderr)
         return False
     return True
+
+
+def run_cell(
+    run_: dict[str, Any],
+    stop: dict[str, Any],
+    root: str,
+    quiet: bool = False,
+    by_seed: bool = False,
+) -> bool:
+    """One cell of an experiment grid (`run_`: an experiments/*.json run, `stop`: its
+    `stop_options`) through `run_or_report`: all its seeds in one run, or, with `by_seed`
+    or once the cell has a seed's directory, each seed alone (`experiments.shard_run`),
+    one after another, the cell's log written from theirs once all have finished. Why by
+    seed: the checkpoints live only on the machine that ran them, and a session may come
+    up on another; one seed of a PickAndPlace cell fits in a session, all three do not.
+    False if a run was refused (the others still ran)."""
+    out_dir = experiments.run_dir(root, run_)
+    sharded = experiments.is_sharded(root, run_)
+    if not (by_seed or sharded):
+        return run_or_report(experiments.run_config({**run_, **stop}), out_dir, quiet)
+    if not sharded and os.path.exists(os.path.join(out_dir, "metrics.jsonl")):
+        print(
+            f"error: {out_dir} ran its seeds together, so it cannot go on by seed "
+            "(run it without --by-seed); skipped",
+            file=sys.stderr,
+        )
+        return False
+    ok = True
+    for k in range(experiments.run_config(run_).seeds):
+        shard = experiments.run_config(experiments.shard_run(run_, k))
+        ok &= run_or_report(shard, experiments.shard_dir(root, run_, k), quiet)
+    experiments.write_cell_log(root, run_, stop)
+    return ok

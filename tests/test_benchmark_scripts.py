@@ -187,6 +187,58 @@ def test_table1_and_the_figures_run_a_shared_run_with_one_config(script, tmp_pat
     assert (stopped.epochs, stopped.test_every, stopped.seeds) == (25, 10, 5)
 
 
+@pytest.mark.parametrize("script", ["table1.py", "curves.py"])
+def test_a_cell_by_seed_hands_the_runner_each_seed_alone_with_that_seeds_key(
+    script, tmp_path, monkeypatch, capsys
+):
+    """--by-seed runs a cell's seeds one after another, each in RUN/seed{k}/ as a
+    one-seed run whose key is the one the cell run together gives seed k, without the
+    stop rule (the mean over seeds is checked when their logs merge); a cell that has a
+    seed's directory goes on by seed without the flag; one whose seeds ran together
+    is refused by seed, with the reason."""
+    import jax
+    import numpy as np
+
+    from sicm_jax import runner
+    from sicm_jax.train import seed_keys
+
+    module = load(script)
+    calls = []
+    monkeypatch.setattr(
+        runner, "run_or_report", lambda c, out_dir, quiet: calls.append((c, out_dir)) or True
+    )
+    head = ["--envs", "reach"] if script == "table1.py" else ["fig3_reach"]
+    argv = [*head, "--methods", "ddpg_her", "--root", str(tmp_path), "--quiet", "--seeds", "3"]
+    module.main([*argv, "--by-seed"])
+    cell = os.path.join(str(tmp_path), "runs", "reach", "ddpg_her")
+    assert [d for _, d in calls] == [os.path.join(cell, f"seed{k}") for k in range(3)]
+    together = seed_keys(ex_config(seeds=3))
+    for k, (config, _) in enumerate(calls):
+        assert (config.seeds, config.seed, config.stop_at_success) == (1, k, None)
+        assert (config.epochs, config.test_every) == (25, 10)
+        np.testing.assert_array_equal(jax.device_get(seed_keys(config)[0]), together[k])
+    os.makedirs(os.path.join(cell, "seed0"))
+    calls.clear()
+    module.main(argv)  # no flag: the cell has a seed's directory
+    assert len(calls) == 3 and all(c.seeds == 1 for c, _ in calls)
+    other = tmp_path / "other"
+    (other / "runs" / "reach" / "ddpg_her").mkdir(parents=True)
+    (other / "runs" / "reach" / "ddpg_her" / "metrics.jsonl").write_text("{}\n")
+    calls.clear()
+    capsys.readouterr()
+    argv[argv.index("--root") + 1] = str(other)
+    assert module.main([*argv, "--by-seed"]) == 2
+    assert not calls
+    assert "ran its seeds together, so it cannot go on by seed" in capsys.readouterr().err
+
+
+def ex_config(**kw):
+    from sicm_jax import experiments as ex
+
+    run = next(r for r in ex.load_experiment("table1")["runs"] if r["env"] == "reach")
+    return ex.run_config({**run, **kw})
+
+
 def test_suite_timeline_gives_each_workers_span_busy_time_and_files_in_order(tmp_path):
     """What tests/conftest.py writes (a start and an end line per test) summed per
     worker and file, against spans worked out by hand; interleaved workers, times

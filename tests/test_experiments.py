@@ -76,3 +76,114 @@ def test_an_experiment_without_thresholds_has_no_stop_rule():
         "stop_at_success": 0.975,
         "stop_patience": 2,
     }
+
+
+# --- a cell run by seed (--by-seed) ---------------------------------------------------
+
+REACH_HER = os.path.join(os.path.dirname(ex.EXPERIMENTS_DIR), "results", "v2", "runs", "reach")
+
+
+def _split_by_seed(log: dict) -> list[dict]:
+    """A multi-seed run's log cut by hand into the logs its seeds would write alone:
+    each per-seed list down to its seed's entry, the wall time shared out evenly."""
+    n = log["config"]["seeds"]
+    shards = []
+    for k in range(n):
+        rows = []
+        for row in log["rows"]:
+            one = {}
+            for key, v in row.items():
+                if key == "tests":
+                    one[key] = [
+                        {"episodes": t["episodes"], "test_success": [t["test_success"][k]]}
+                        for t in v
+                    ]
+                elif key == "wall_time_s":
+                    one[key] = v / n
+                elif key == "env_steps_per_s":
+                    one[key] = v  # a third of the steps in a third of the time
+                elif key == "test_success_mean":
+                    one[key] = row["test_success"][k]
+                elif key != "stopped":  # a seed alone has no stop rule
+                    one[key] = [v[k]] if isinstance(v, list) else v
+            rows.append(one)
+        config = {**log["config"], "seed": log["config"]["seed"] + k, "seeds": 1}
+        shards.append({"config": {**config, "stop_at_success": None}, "rows": rows})
+    return shards
+
+
+def test_a_cells_seed_logs_merge_into_the_log_of_the_seeds_run_together():
+    """Cut the committed Reach DDPG+HER log (5 seeds run together, stopped in epoch 2 by
+    the rule) into its seeds' logs, each going on for 2 more epochs past the stop, as a
+    seed alone does: merged with the cell's stop rule they give back the log itself,
+    per-seed values in seed order, the same `stopped` line, and nothing after it."""
+    import copy
+
+    joint = ex.read_log(os.path.join(REACH_HER, "ddpg_her"))
+    shards = _split_by_seed(joint)
+    for shard in shards:
+        last = shard["rows"][-1]
+        for extra in (1, 2):
+            row = copy.deepcopy(last)
+            row.update(epoch=last["epoch"] + extra, episodes=last["episodes"] + 400 * extra)
+            shard["rows"].append(row)
+    stop = {"stop_at_success": 1.0, "stop_patience": 2}
+    merged = ex.merge_shard_logs(shards, **stop)
+    assert merged["config"] == {**joint["config"], **stop}
+    assert len(merged["rows"]) == len(joint["rows"]) == 2
+    for got, want in zip(merged["rows"], joint["rows"]):
+        assert list(got) == list(want)  # the runner's field order
+        for key in want:
+            if key in ("wall_time_s", "env_steps_per_s"):
+                assert got[key] == pytest.approx(want[key], rel=1e-12), key
+            else:
+                assert got[key] == want[key], key
+    # without a stop rule every epoch the seeds share is kept, and none is marked stopped
+    unstopped = ex.merge_shard_logs(shards)
+    assert [r["epoch"] for r in unstopped["rows"]] == [1, 2, 3, 4]
+    assert not any("stopped" in r for r in unstopped["rows"])
+    # seed logs cut short: only the epochs all of them have
+    shards[2]["rows"] = shards[2]["rows"][:3]
+    assert [r["epoch"] for r in ex.merge_shard_logs(shards)["rows"]] == [1, 2, 3]
+
+
+def test_seed_logs_of_other_runs_or_seeds_are_refused():
+    shards = _split_by_seed(ex.read_log(os.path.join(REACH_HER, "ddpg_her")))
+    with pytest.raises(ValueError, match="seed log 1 is not"):
+        ex.merge_shard_logs([shards[0], shards[2]])  # seeds 0 and 2 are not a run's 0 and 1
+    other = {**shards[1], "config": {**shards[1]["config"], "gamma": 0.9}}
+    with pytest.raises(ValueError, match="seed log 1 is not"):
+        ex.merge_shard_logs([shards[0], other])
+    late = {**shards[1], "rows": [{**r, "episodes": r["episodes"] + 1} for r in shards[1]["rows"]]}
+    with pytest.raises(ValueError, match="disagree on 'episodes'"):
+        ex.merge_shard_logs([shards[0], late])
+
+
+def test_a_cell_by_seed_writes_its_log_once_every_seed_has_run_its_epochs(tmp_path):
+    """write_cell_log leaves the cell unwritten while any seed has epochs to go, then
+    writes the log Table I and the figures read (read_log sees it as a run)."""
+    import json
+    import shutil
+
+    joint = ex.read_log(os.path.join(REACH_HER, "ddpg_her"))
+    run = {"env": "reach", "method": "ddpg_her", "seeds": 5, "epochs": 2, "schedule": "paper"}
+    stop = {"stop_at_success": 1.0, "stop_patience": 2}
+    for k, shard in enumerate(_split_by_seed(joint)):
+        d = ex.shard_dir(str(tmp_path), run, k)
+        os.makedirs(d)
+        with open(os.path.join(d, "config.json"), "w") as f:
+            json.dump({**shard["config"], "epochs": 2}, f)
+        rows = shard["rows"][:1] if k == 3 else shard["rows"]  # seed 3: one epoch to go
+        with open(os.path.join(d, "metrics.jsonl"), "w") as f:
+            f.writelines(json.dumps(r) + "\n" for r in rows)
+        shutil.copy(os.path.join(REACH_HER, "ddpg_her", "env.json"), d)
+    cell = ex.run_dir(str(tmp_path), run)
+    assert ex.is_sharded(str(tmp_path), run)
+    assert not ex.write_cell_log(str(tmp_path), run, stop) and ex.read_log(cell) is None
+    with open(os.path.join(ex.shard_dir(str(tmp_path), run, 3), "metrics.jsonl"), "w") as f:
+        f.writelines(json.dumps(r) + "\n" for r in _split_by_seed(joint)[3]["rows"])
+    assert ex.write_cell_log(str(tmp_path), run, stop)
+    log = ex.read_log(cell)
+    assert log["config"]["seeds"] == 5 and log["config"]["stop_at_success"] == 1.0
+    assert [r["test_success"] for r in log["rows"]] == [r["test_success"] for r in joint["rows"]]
+    assert log["rows"][-1]["stopped"] == joint["rows"][-1]["stopped"]
