@@ -681,23 +681,23 @@ def run_or_report(config: TrainConfig, out_dir: str, quiet: bool = False) -> boo
 
 
 def run_cell(
-    run_: dict[str, Any],
+    cell: dict[str, Any],
     stop: dict[str, Any],
     root: str,
     quiet: bool = False,
     by_seed: bool = False,
 ) -> bool:
-    """One cell of an experiment grid (`run_`: an experiments/*.json run, `stop`: its
+    """One cell of an experiment grid (`cell`: an experiments/*.json run, `stop`: its
     `stop_options`) through `run_or_report`: all its seeds in one run, or, with `by_seed`
     or once the cell has a seed's directory, each seed alone (`experiments.shard_run`),
     one after another, the cell's log written from theirs once all have finished. Why by
     seed: the checkpoints live only on the machine that ran them, and a session may come
-    up on another; one seed of a PickAndPlace cell fits in a session, all three do not.
+    up on another, so a cell lost with its machine costs all its seeds, one by seed one.
     False if a run was refused (the others still ran)."""
-    out_dir = experiments.run_dir(root, run_)
-    sharded = experiments.is_sharded(root, run_)
+    out_dir = experiments.run_dir(root, cell)
+    sharded = experiments.is_sharded(root, cell)
     if not (by_seed or sharded):
-        return run_or_report(experiments.run_config({**run_, **stop}), out_dir, quiet)
+        return run_or_report(experiments.run_config({**cell, **stop}), out_dir, quiet)
     if not sharded and os.path.exists(os.path.join(out_dir, "metrics.jsonl")):
         print(
             f"error: {out_dir} ran its seeds together, so it cannot go on by seed "
@@ -706,8 +706,8 @@ def run_cell(
         )
         return False
     ok = True
-    for k in range(experiments.run_config(run_).seeds):
-        shard = experiments.run_config(experiments.shard_run(run_, k))
-        ok &= run_or_report(shard, experiments.shard_dir(root, run_, k), quiet)
-    experiments.write_cell_log(root, run_, stop)
+    for k in range(experiments.run_config(cell).seeds):
+        shard = experiments.run_config(experiments.shard_run(cell, k))
+        ok &= run_or_report(shard, experiments.shard_dir(root, cell, k), quiet)
+    experiments.write_cell_log(root, cell, stop)
     return ok
