@@ -102,6 +102,8 @@ def build_table(
             r = budget.apply(r)
         log = ex.read_log(ex.run_dir(root, r))
         entry = {"planned": r, "partial": ex.is_partial(r)}
+        if log is None and ex.is_sharded(root, r):  # by seed, some seeds still to run
+            entry["seeds_done"] = ex.seeds_done(root, r)
         if log is not None:
             rows = log["rows"]
             cfg = log["config"]
@@ -145,6 +147,8 @@ def build_table(
         for e in data:
             d = data[e].get(m, {})
             ours, per_seed = "not run", ""
+            if "seeds_done" in d:
+                ours = f"running by seed, {d['seeds_done']} of {d['planned']['seeds']} done"
             if "epochs_done" in d and d["episodes_to_threshold"] is not None:
                 ours = f"{d['episodes_to_threshold']:,} ({d['episodes_to_threshold_interpolated']:,.0f})"
             if "epochs_done" in d and d["episodes_to_threshold"] is None:
@@ -236,6 +240,11 @@ def build_table(
             if "epochs_done" in d:
                 budget_lines.append(
                     f"| {e} | {m} | {d['seeds']} | {d['epochs_done']} / {d['epochs_planned']} | {d['episodes_done']:,} | {d['test_resolution_episodes']:,} | {d['final_success']:.3f} | {'threshold held' if d['stopped'] else '-'} |"
+                )
+            elif "seeds_done" in d:
+                n = d["planned"]["seeds"]
+                budget_lines.append(
+                    f"| {e} | {m} | {n} | by seed: {d['seeds_done']} of {n} seeds done | - | - | - | - |"
                 )
             else:
                 budget_lines.append(f"| {e} | {m} | - | not run | - | - | - | - |")

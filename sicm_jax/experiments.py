@@ -187,13 +187,23 @@ def merge_shard_logs(
     return {"config": config, "rows": rows}
 
 
+def _has_run_its_epochs(log: dict[str, Any] | None) -> bool:
+    return log is not None and log["rows"][-1]["epoch"] >= log["config"]["epochs"]
+
+
+def seeds_done(root: str, run: dict[str, Any]) -> int:
+    """How many seeds of a cell run by seed have run their epochs."""
+    seeds = run_config(run).seeds
+    return sum(_has_run_its_epochs(read_log(shard_dir(root, run, k))) for k in range(seeds))
+
+
 def write_cell_log(root: str, run: dict[str, Any], stop: dict[str, Any]) -> bool:
     """Once every seed of a cell run by seed has run its epochs, write the cell's
     config.json, metrics.jsonl and env.json from theirs (`merge_shard_logs`, `stop`:
     `stop_options`), where Table I and the figures read a run; False while any has not."""
     seeds = run_config(run).seeds
     logs = [read_log(shard_dir(root, run, k)) for k in range(seeds)]
-    if any(log is None or log["rows"][-1]["epoch"] < log["config"]["epochs"] for log in logs):
+    if not all(map(_has_run_its_epochs, logs)):
         return False
     envs = set()
     for k in range(seeds):

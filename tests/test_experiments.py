@@ -7,6 +7,7 @@ from __future__ import annotations
 import os
 
 import pytest
+from bench_scripts import load
 
 from sicm_jax import experiments as ex
 from sicm_jax.config import PAPER_EPOCHS
@@ -178,8 +179,15 @@ def test_a_cell_by_seed_writes_its_log_once_every_seed_has_run_its_epochs(tmp_pa
             f.writelines(json.dumps(r) + "\n" for r in rows)
         shutil.copy(os.path.join(REACH_HER, "ddpg_her", "env.json"), d)
     cell = ex.run_dir(str(tmp_path), run)
-    assert ex.is_sharded(str(tmp_path), run)
+    assert ex.is_sharded(str(tmp_path), run) and ex.seeds_done(str(tmp_path), run) == 4
     assert not ex.write_cell_log(str(tmp_path), run, stop) and ex.read_log(cell) is None
+    # Table I says so, in the cell and in its budget table, until the last seed has run
+    table1 = load("table1.py")
+    text, _ = table1.build_table(
+        str(tmp_path), {"thresholds": {"reach": 1.0}, "runs": [run]}, ex.Budget(), ["reach"]
+    )
+    assert "| 2,240 | running by seed, 4 of 5 done |" in text, text
+    assert "| reach | ddpg_her | 5 | by seed: 4 of 5 seeds done |" in text, text
     with open(os.path.join(ex.shard_dir(str(tmp_path), run, 3), "metrics.jsonl"), "w") as f:
         f.writelines(json.dumps(r) + "\n" for r in _split_by_seed(joint)[3]["rows"])
     assert ex.write_cell_log(str(tmp_path), run, stop)
