@@ -50,13 +50,7 @@ def main(argv: list[str] | None = None) -> int:
         help="an experiment with thresholds (fig3_*, fig4): stop a run once its threshold "
         "held this many consecutive test rounds, as benchmarks/table1.py does",
     )
-    p.add_argument(
-        "--by-seed",
-        action="store_true",
-        help="run each seed of a cell alone (RUN/seed{k}/), one after another, and write the "
-        "cell's log from theirs once all have finished; a cell that has a seed's directory "
-        "always goes on this way",
-    )
+    cli.add_by_seed_option(p)
     p.add_argument(
         "--no-stop", action="store_true", help="run every planned epoch, even past the threshold"
     )

@@ -21,6 +21,17 @@ class ArgumentParser(argparse.ArgumentParser):
         sys.exit(2)
 
 
+def add_by_seed_option(parser: argparse.ArgumentParser) -> None:
+    """The campaign scripts' --by-seed (`sicm_jax.runner.run_cell`)."""
+    parser.add_argument(
+        "--by-seed",
+        action="store_true",
+        help="run each seed of a cell alone (RUN/seed{k}/), one after another, and write the "
+        "cell's log from theirs once all have finished; a cell that has a seed's directory "
+        "always goes on this way",
+    )
+
+
 def first_line(error: BaseException) -> str:
     """An exception's first message line (its type name if it has none): what a
     one-line error report shows of a long library message."""
