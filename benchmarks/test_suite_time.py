@@ -319,6 +319,23 @@ def save(argv, out: str, cache: str, row: dict, workers: list[str], name: str) -
     )
 
 
+def out_path(cache: str, asked: str, out: str | None, workers: str | None) -> str:
+    """Where the run with `cache` saves, for a `--cache asked` call with `--out out`.
+    `--cache warm` saves its first (empty-cache) run too: beside `out`, named as `out`
+    with `warm` read `empty` (or `_empty` added), so a named measurement never
+    overwrites the default file of another one."""
+    name = cache if workers is None else f"{cache}_n{workers}"
+    default = os.path.join(ROOT, "benchmarks", "results", f"test_suite_{name}.json")
+    if not out:
+        return default
+    if cache == asked:
+        return out
+    head, base = os.path.split(out)
+    stem, ext = os.path.splitext(base)
+    renamed = stem.replace(asked, cache) if asked in stem else f"{stem}_{cache}"
+    return os.path.join(head, renamed + (ext or ".json"))
+
+
 def main(argv: list[str] | None = None) -> int:
     p = cli.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -336,14 +353,12 @@ def main(argv: list[str] | None = None) -> int:
         "--out",
         default=None,
         help="default benchmarks/results/test_suite_{cache}[_n{workers}].json "
-        "(--cache warm: also the _empty file of its first run)",
+        "(--cache warm: also its first run's, named as OUT with warm read empty)",
     )
     args = p.parse_args(argv)
 
     def out_for(cache: str) -> str:
-        name = cache if args.workers is None else f"{cache}_n{args.workers}"
-        default = os.path.join(ROOT, "benchmarks", "results", f"test_suite_{name}.json")
-        return args.out if args.out and cache == args.cache else default
+        return out_path(cache, args.cache, args.out, args.workers)
 
     workers = ([] if args.workers is None else ["-n", args.workers]) + args.tests
     missing = [t for t in args.tests if not os.path.exists(os.path.join(ROOT, t.split("::")[0]))]

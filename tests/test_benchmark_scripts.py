@@ -491,3 +491,18 @@ def test_program_digests_name_every_program_that_differs():
         with pytest.raises(Exception, match="METHOD/WORKERS"):
             module.parse_config(bad)
     assert module.digest("x") == module.digest("x") != module.digest("y")
+
+
+def test_a_named_warm_measurement_saves_its_empty_run_beside_it_not_over_the_default():
+    """`--cache warm --out X` once overwrote test_suite_empty.json (another machine's
+    committed measurement) with its first run: that run now goes beside X."""
+    script = load("test_suite_time.py")
+    out_path, results = script.out_path, os.path.join(script.ROOT, "benchmarks", "results")
+    named = "benchmarks/results/test_suite_warm_vm_2026.json"
+    assert out_path("warm", "warm", named, None) == named
+    assert (
+        out_path("empty", "warm", named, None) == "benchmarks/results/test_suite_empty_vm_2026.json"
+    )
+    assert out_path("empty", "warm", "/tmp/x.json", None) == "/tmp/x_empty.json"
+    assert out_path("empty", "warm", None, None) == os.path.join(results, "test_suite_empty.json")
+    assert out_path("none", "none", None, "0") == os.path.join(results, "test_suite_none_n0.json")
