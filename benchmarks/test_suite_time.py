@@ -357,9 +357,6 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = p.parse_args(argv)
 
-    def out_for(cache: str) -> str:
-        return out_path(cache, args.cache, args.out, args.workers)
-
     workers = ([] if args.workers is None else ["-n", args.workers]) + args.tests
     missing = [t for t in args.tests if not os.path.exists(os.path.join(ROOT, t.split("::")[0]))]
     if missing:
@@ -369,11 +366,25 @@ def main(argv: list[str] | None = None) -> int:
         env = suite_env(args.cache, os.environ, tmp)
         if args.cache == "warm":  # the same new cache twice: filled, then warm
             first = run_suite(env, workers)
-            save(argv, out_for("empty"), "empty", first, workers, name)
+            save(
+                argv,
+                out_path("empty", args.cache, args.out, args.workers),
+                "empty",
+                first,
+                workers,
+                name,
+            )
             if first["returncode"] != 0:
                 return first["returncode"]
         row = run_suite(env, workers)
-    save(argv, out_for(args.cache), args.cache, row, workers, name)
+    save(
+        argv,
+        out_path(args.cache, args.cache, args.out, args.workers),
+        args.cache,
+        row,
+        workers,
+        name,
+    )
     return row["returncode"]
 
 
