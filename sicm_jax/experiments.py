@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from sicm_jax import provenance
 from sicm_jax.config import PAPER_EPOCHS, TrainConfig
 
 EXPERIMENTS_DIR = os.path.join(
@@ -200,7 +201,8 @@ def seeds_done(root: str, run: dict[str, Any]) -> int:
 def write_cell_log(root: str, run: dict[str, Any], stop: dict[str, Any]) -> bool:
     """Once every seed of a cell run by seed has run its epochs, write the cell's
     config.json, metrics.jsonl and env.json from theirs (`merge_shard_logs`, `stop`:
-    `stop_options`), where Table I and the figures read a run; False while any has not."""
+    `stop_options`), where Table I and the figures read a run, and starts.jsonl, every
+    seed's starts tagged with its seed; False while any has not."""
     seeds = run_config(run).seeds
     logs = [read_log(shard_dir(root, run, k)) for k in range(seeds)]
     if not all(map(_has_run_its_epochs, logs)):
@@ -219,6 +221,14 @@ def write_cell_log(root: str, run: dict[str, Any], stop: dict[str, Any]) -> bool
         f.writelines(json.dumps(row) + "\n" for row in cell["rows"])
     with open(os.path.join(out, "env.json"), "w") as f:
         f.write(envs.pop())
+    starts = [
+        {"seed": cell["config"]["seed"] + k, **line}
+        for k in range(seeds)
+        for line in provenance.read_starts(shard_dir(root, run, k))
+    ]
+    if starts:  # where each seed computed (runs from before starts.jsonl have none)
+        with open(os.path.join(out, provenance.STARTS_FILE), "w") as f:
+            f.writelines(json.dumps(line) + "\n" for line in starts)
     return True
 
 

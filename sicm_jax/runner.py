@@ -7,6 +7,9 @@ Layout of `out_dir`:
     config.json        the resolved TrainConfig (what ran, every default filled in)
     env.json           the env's fingerprint and settings: a resume on other physics
                        (an edited scene XML, another sim_dt) is refused
+    starts.jsonl       one line per start or resume: when, from where in the run, on
+                       which CPU and devices, with which code, packages and XLA flags
+                       (sicm_jax.provenance; a run rounds per machine kind)
     metrics.jsonl      one line per finished epoch, per-seed values as lists; `tests`
                        lists the epoch's test rounds (one per test_every cycles) with the
                        training episodes before each; `stopped` (last line) says why a
@@ -37,7 +40,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from envs import parallel
-from sicm_jax import distributed, experiments, export, program_cache, run_dir
+from sicm_jax import distributed, experiments, export, program_cache, provenance, run_dir
 from sicm_jax.checkpoint import Checkpointer, PartialEpoch, best_epoch
 from sicm_jax.cli import RunInterrupted
 from sicm_jax.config import TrainConfig
@@ -79,6 +82,21 @@ def pin_start(config: TrainConfig, out_dir: str, resuming: bool) -> TrainConfig:
     if old is not None and old.per_beta_updates is not None:
         return dataclasses.replace(config, per_beta_updates=old.per_beta_updates)
     return dataclasses.replace(config, per_beta_updates=config.beta_updates)
+
+
+def _record_start(out_dir: str, epoch: int, cycle: int) -> None:
+    """A starts.jsonl line for this start (sicm_jax.provenance), and a note on stderr
+    when the run resumes where it rounds differently from its last start."""
+    kinds: dict[tuple[str, str], int] = {}
+    for d in jax.devices():
+        kinds[(d.platform, d.device_kind)] = kinds.get((d.platform, d.device_kind), 0) + 1
+    devices = [{"platform": p, "kind": k, "count": n} for (p, k), n in kinds.items()]
+    record = provenance.start_record(epoch, cycle, devices, jax.process_count())
+    starts = provenance.read_starts(out_dir)
+    note = provenance.resume_note(starts[-1] if starts else None, record)
+    if note and epoch + cycle > 0:
+        print(note, file=sys.stderr)
+    provenance.append_start(out_dir, record)
 
 
 def _check_same_env(out_dir: str, env: Any, saved: bool, verbose: bool) -> dict[str, Any]:
@@ -461,6 +479,8 @@ def run(
         )
     elif start and not stopped and start < config.epochs and primary:
         print(f"resuming {out_dir} after epoch {start}", file=sys.stderr)
+    if primary and not stopped and start < config.epochs:
+        _record_start(out_dir, start, resume_at["cycles"] if resume_at else 0)
     board = TensorBoardLog(out_dir, history, config.seed) if tensorboard and primary else None
     if progress_fn is not None:
         for row in history:

@@ -29,6 +29,8 @@ from crash_runs import (
     run_cli,
 )
 
+from sicm_jax import provenance
+
 
 def _kill_when_running(out: str, rng: np.random.Generator) -> bool:
     """Resume the run, wait until it has finished one more epoch (a new complete metrics
@@ -102,6 +104,15 @@ def test_ctrl_c_saves_inside_the_epoch_says_how_to_resume_exits_130_and_resumes_
     assert metric_rows(out) == metric_rows(uninterrupted[0])
     want, got = policy_arrays(uninterrupted[0]), policy_arrays(out)
     assert all(np.array_equal(want[k], got[k]) for k in want)
+    # starts.jsonl: the start and the resume, where each began, on this machine
+    starts = provenance.read_starts(out)
+    assert [(s["after_epoch"], s["after_cycle"]) for s in starts] == [
+        (0, 0),
+        (1, int(stop.group(1))),
+    ]
+    assert all(s["cpu"]["cores"] == os.cpu_count() and "env=reach" in s["argv"] for s in starts)
+    assert "note: this run last started" not in done.stderr  # the same machine kind
+    assert len(provenance.read_starts(uninterrupted[0])) == 1
 
 
 def test_sigterm_stops_like_ctrl_c_and_a_repeat_does_not_abort():

@@ -10,6 +10,7 @@ import pytest
 from bench_scripts import load
 
 from sicm_jax import experiments as ex
+from sicm_jax import provenance
 from sicm_jax.config import PAPER_EPOCHS
 
 NAMES = sorted(f[:-5] for f in os.listdir(ex.EXPERIMENTS_DIR) if f.endswith(".json"))
@@ -190,7 +191,18 @@ def test_a_cell_by_seed_writes_its_log_once_every_seed_has_run_its_epochs(tmp_pa
     assert "| reach | ddpg_her | 5 | by seed: 4 of 5 seeds done |" in text, text
     with open(os.path.join(ex.shard_dir(str(tmp_path), run, 3), "metrics.jsonl"), "w") as f:
         f.writelines(json.dumps(r) + "\n" for r in _split_by_seed(joint)[3]["rows"])
+    # seed 1 started once, seed 3 started and resumed: the cell lists the three, by seed
+    starts = {
+        1: [{"after_epoch": 0, "n": 0}],
+        3: [{"after_epoch": 0, "n": 1}, {"after_epoch": 1, "n": 2}],
+    }
+    for k, lines in starts.items():
+        for line in lines:
+            provenance.append_start(ex.shard_dir(str(tmp_path), run, k), line)
     assert ex.write_cell_log(str(tmp_path), run, stop)
+    assert provenance.read_starts(cell) == [
+        {"seed": k, **line} for k in sorted(starts) for line in starts[k]
+    ]
     log = ex.read_log(cell)
     assert log["config"]["seeds"] == 5 and log["config"]["stop_at_success"] == 1.0
     assert [r["test_success"] for r in log["rows"]] == [r["test_success"] for r in joint["rows"]]
