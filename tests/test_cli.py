@@ -190,6 +190,7 @@ def test_crash_mid_epoch_then_resume_equals_uninterrupted(uninterrupted, tmp_pat
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert metric_rows(out) == metric_rows(uninterrupted[0])
     assert _same_policies(out, uninterrupted[0])
+    assert "note: this run last started" not in resumed.stderr  # the same machine kind
 
 
 def test_an_extended_run_ignores_a_half_written_save_and_keeps_its_epochs(reach_run, uninterrupted):

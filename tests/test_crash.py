@@ -95,6 +95,10 @@ def test_ctrl_c_saves_inside_the_epoch_says_how_to_resume_exits_130_and_resumes_
     # The resumed process reads every program from the suite's trace cache, where the
     # reference run (the same config) wrote them: it traces none (sicm_jax.program_cache)
     timings = str(tmp_path / "timings.json")
+    # as if the run had started under another jax: its resume says it will round otherwise
+    (first,) = provenance.read_starts(out)
+    with open(os.path.join(out, provenance.STARTS_FILE), "w") as f:
+        f.write(json.dumps({**first, "packages": {**first["packages"], "jax": "0.4.30"}}) + "\n")
     done = run_cli(out, {"SICM_TIMINGS": timings})  # the printed command
     assert done.returncode == 0, done.stderr[-3000:]
     assert f"in epoch 2 after cycle {stop.group(1)} of 4" in done.stderr  # resumed there
@@ -111,7 +115,8 @@ def test_ctrl_c_saves_inside_the_epoch_says_how_to_resume_exits_130_and_resumes_
         (1, int(stop.group(1))),
     ]
     assert all(s["cpu"]["cores"] == os.cpu_count() and "env=reach" in s["argv"] for s in starts)
-    assert "note: this run last started" not in done.stderr  # the same machine kind
+    (note,) = [line for line in done.stderr.splitlines() if "note: this run last started" in line]
+    assert "other jax" in note and "0.4.30" in note and "not bit-identical" in note
     assert len(provenance.read_starts(uninterrupted[0])) == 1
 
 
