@@ -127,17 +127,13 @@ def resume_note(previous: dict[str, Any] | None, now: dict[str, Any]) -> str | N
     """A note when a run resumes where it rounds differently from its last start (other
     CPU model or features, devices, jax/jaxlib or XLA_FLAGS); None when it does not, or
     when the run has no earlier start on record."""
-    if previous is None or _rounding_kind(previous) == _rounding_kind(now):
+    if previous is None:
         return None
-    changed = [
-        name
-        for name, a, b in zip(
-            ("CPU", "CPU features", "devices", "jax", "jaxlib", "XLA_FLAGS"),
-            _rounding_kind(previous),
-            _rounding_kind(now),
-        )
-        if a != b
-    ]
+    names = ("CPU", "CPU features", "devices", "jax", "jaxlib", "XLA_FLAGS")
+    pairs = zip(names, _rounding_kind(previous), _rounding_kind(now))
+    changed = [name for name, a, b in pairs if a != b]
+    if not changed:
+        return None
     return (
         f"note: this run last started on other {', '.join(changed)} "
         f"({previous.get('cpu', {}).get('model')}, jax {previous.get('packages', {}).get('jax')}; "

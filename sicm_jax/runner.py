@@ -23,6 +23,7 @@ Layout of `out_dir`:
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import dataclasses
 import json
@@ -87,9 +88,7 @@ def pin_start(config: TrainConfig, out_dir: str, resuming: bool) -> TrainConfig:
 def _record_start(out_dir: str, epoch: int, cycle: int) -> None:
     """A starts.jsonl line for this start (sicm_jax.provenance), and a note on stderr
     when the run resumes where it rounds differently from its last start."""
-    kinds: dict[tuple[str, str], int] = {}
-    for d in jax.devices():
-        kinds[(d.platform, d.device_kind)] = kinds.get((d.platform, d.device_kind), 0) + 1
+    kinds = collections.Counter((d.platform, d.device_kind) for d in jax.devices())
     devices = [{"platform": p, "kind": k, "count": n} for (p, k), n in kinds.items()]
     record = provenance.start_record(epoch, cycle, devices, jax.process_count())
     starts = provenance.read_starts(out_dir)
