@@ -46,37 +46,64 @@ OUT_ENV = "SICM_PROFILE_OUT"
 
 SITECUSTOMIZE = f'''
 import atexit, fcntl, importlib.abc, importlib.machinery, json, os, sys
-_OUT, _events = os.environ.get("{OUT_ENV}"), []
+import threading, time
+_OUT, _events, _programs = os.environ.get("{OUT_ENV}"), [], []
+_last = threading.local()  # (module name, cache key) of the program being compiled
 
 def _listener(event, duration, **kw):
     _events.append([event, duration, os.environ.get("{TEST_ENV}", "")])
 
 def _dump():
     try:
-        if _events:
+        if _events or _programs:
             with open(_OUT, "a") as f:
                 fcntl.flock(f, fcntl.LOCK_EX)  # processes end together: one line each
                 f.write(json.dumps({{"worker": os.environ.get("PYTEST_XDIST_WORKER"),
-                                     "argv0": sys.argv[0], "events": _events}}) + "\\n")
+                                     "argv0": sys.argv[0], "events": _events,
+                                     "programs": _programs}}) + "\\n")
     except Exception:
         pass  # a process under a file-size limit (the full-disk test): its events are lost
 
-class _AfterJaxMonitoring(importlib.abc.MetaPathFinder):
+def _watch_compiler(compiler):
+    # XLA's real compiles, one record per program: JAX's compile-duration event also
+    # counts the programs read from the persistent cache, and names no program
+    resolve, compile_ = compiler._resolve_compilation_strategy, compiler.backend_compile_and_load
+    def resolve_and_remember(computation, devices, options, backend, pgle, multi, name, *a):
+        out = resolve(computation, devices, options, backend, pgle, multi, name, *a)
+        _last.program = (name, out[0])
+        return out
+    def timed_compile(*args, **kwargs):
+        name, key = getattr(_last, "program", ("?", None))
+        t0 = time.perf_counter()
+        try:
+            return compile_(*args, **kwargs)
+        finally:
+            _programs.append([name, key, time.perf_counter() - t0,
+                              os.environ.get("{TEST_ENV}", "")])
+    compiler._resolve_compilation_strategy = resolve_and_remember
+    compiler.backend_compile_and_load = timed_compile
+
+_HOOKS = {{"jax.monitoring": lambda m: m.register_event_duration_secs_listener(_listener),
+          "jax._src.compiler": _watch_compiler}}
+
+class _AfterJaxLoads(importlib.abc.MetaPathFinder):
     def find_spec(self, name, path, target=None):
-        if name != "jax.monitoring":
+        if name not in _HOOKS:
             return None
-        sys.meta_path.remove(self)
+        hook = _HOOKS.pop(name)
+        if not _HOOKS:
+            sys.meta_path.remove(self)
         spec = importlib.machinery.PathFinder.find_spec(name, path)
         run = spec.loader.exec_module
         def exec_module(module):
             run(module)
-            module.register_event_duration_secs_listener(_listener)
+            hook(module)
         spec.loader.exec_module = exec_module
         return spec
 
 if _OUT:
     atexit.register(_dump)
-    sys.meta_path.insert(0, _AfterJaxMonitoring())
+    sys.meta_path.insert(0, _AfterJaxLoads())
 '''
 
 PLUGIN = f'''
@@ -110,6 +137,62 @@ def aggregate(lines: list[dict]) -> dict[str, dict]:
         for test in seen:
             tests[test]["processes"] += 1
     return dict(tests)
+
+
+def programs(lines: list[dict]) -> list[dict]:
+    """XLA's real compiles (persistent-cache reads left out), one row per program: its
+    name, its persistent-cache key (None where the cache was off, so such compiles are
+    told apart by name only), how often and in how many processes it was compiled, the
+    seconds, and the tests that compiled it (the first 5, and how many). A program compiled more than once with
+    the same key is work a shared cache or a shared fixture could have saved."""
+    rows: dict[tuple, dict] = {}
+    for process, line in enumerate(lines):
+        for name, key, seconds, test in line.get("programs", []):
+            row = rows.setdefault(
+                (name, key),
+                {
+                    "program": name,
+                    "key": key,
+                    "compiles": 0,
+                    "compile_s": 0.0,
+                    "first_s": seconds,
+                    "processes": set(),
+                    "tests": [],
+                },
+            )
+            row["compiles"] += 1
+            row["compile_s"] += seconds
+            row["processes"].add(process)
+            if (test or "(no test)") not in row["tests"]:
+                row["tests"].append(test or "(no test)")
+    out = []
+    for row in rows.values():
+        row["repeat_s"] = row["compile_s"] - row.pop("first_s")
+        row["processes"] = len(row["processes"])
+        row["n_tests"], row["tests"] = len(row["tests"]), row["tests"][:5]  # the first 5
+        out.append(row)
+    return sorted(out, key=lambda r: (-r["repeat_s"], -r["compile_s"]))
+
+
+def _programs_table(rows: list[dict], top: int) -> list[str]:
+    total = sum(r["compile_s"] for r in rows)
+    repeats = [r for r in rows if r["key"] is not None and r["compiles"] > 1]
+    lines = [
+        f"{sum(r['compiles'] for r in rows)} XLA compiles of {len(rows)} programs, "
+        f"{total:.0f} s; compiled again with the same cache key: {len(repeats)} programs, "
+        f"{sum(r['repeat_s'] for r in repeats):.0f} s of repeats",
+        "",
+        "| program | cache key | compiles | processes | compile s | repeats s | tests |",
+        "|---|---|---:|---:|---:|---:|---|",
+    ]
+    for r in rows[:top]:
+        tests = ", ".join(t.split("::")[-1] for t in r["tests"][:3])
+        more = f" (+{r['n_tests'] - 3})" if r["n_tests"] > 3 else ""
+        lines.append(
+            f"| {r['program']} | {(r['key'] or 'none')[-12:]} | {r['compiles']} "
+            f"| {r['processes']} | {r['compile_s']:.1f} | {r['repeat_s']:.1f} | {tests}{more} |"
+        )
+    return lines
 
 
 def by_file(tests: dict[str, dict]) -> dict[str, dict]:
@@ -171,6 +254,7 @@ def main(argv: list[str] | None = None) -> int:
                 lines = [json.loads(line) for line in f]
     tests = aggregate(lines)
     files = by_file(tests)
+    compiled = programs(lines)
     total = {k: sum(r[k] for r in tests.values()) for k in ("trace_s", "lower_s", "compile_s")}
     table = [
         f"pytest -q {' '.join(pytest_args)}: exit {proc.returncode} in {wall / 60:.1f} min; "
@@ -180,6 +264,8 @@ def main(argv: list[str] | None = None) -> int:
         *_table(files, "file", len(files)),
         "",
         *_table(tests, "test", args.top),
+        "",
+        *_programs_table(compiled, args.top),
     ]
     report.save(
         "compile_profile.py",
@@ -191,6 +277,15 @@ def main(argv: list[str] | None = None) -> int:
         returncode=proc.returncode,
         processes=len(lines),
         cold=os.environ.get("SICM_NO_COMPILATION_CACHE") == "1",
+        # the programs that matter: 1 s or more, or compiled again for 0.1 s or more (a
+        # suite compiles thousands of small eager programs; they are summed apart)
+        programs=[r for r in compiled if r["compile_s"] >= 1.0 or r["repeat_s"] >= 0.1],
+        other_programs={
+            "programs": sum(r["compile_s"] < 1.0 and r["repeat_s"] < 0.1 for r in compiled),
+            "compile_s": sum(
+                r["compile_s"] for r in compiled if r["compile_s"] < 1.0 and r["repeat_s"] < 0.1
+            ),
+        },
     )
     return proc.returncode
 

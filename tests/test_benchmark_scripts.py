@@ -385,6 +385,31 @@ def test_compile_profile_sums_events_per_test_and_process():
     assert got["(no test)"]["compile_s"] == 1.0 and got["(no test)"]["processes"] == 1
 
 
+def test_compile_profile_lists_each_program_and_its_repeated_compiles():
+    """Hand-made program records of three processes: a program compiled with one cache
+    key in two processes is one row with its repeat's seconds; the same name under
+    another key, and a compile with the cache off, are rows of their own."""
+    programs = load("compile_profile.py").programs
+    lines = [
+        {
+            "events": [],
+            "programs": [["jit_cycle", "k1", 10.0, "t.py::a"], ["jit_f", None, 1.0, ""]],
+        },
+        {"events": [], "programs": [["jit_cycle", "k1", 12.0, "t.py::b"]]},
+        {"events": [], "programs": [["jit_cycle", "k2", 4.0, "t.py::b"]]},
+        {"events": []},  # a process from before program records
+    ]
+    got = {(r["program"], r["key"]): r for r in programs(lines)}
+    assert set(got) == {("jit_cycle", "k1"), ("jit_cycle", "k2"), ("jit_f", None)}
+    cycle = got["jit_cycle", "k1"]
+    assert cycle["compiles"] == 2 and cycle["processes"] == 2
+    assert cycle["compile_s"] == 22.0 and cycle["repeat_s"] == 12.0
+    assert cycle["tests"] == ["t.py::a", "t.py::b"]
+    assert got["jit_cycle", "k2"]["repeat_s"] == 0.0
+    assert got["jit_f", None]["tests"] == ["(no test)"]
+    assert programs(lines)[0]["key"] == "k1"  # the most repeated seconds first
+
+
 _PROFILED = """
 import subprocess, sys
 import jax, jax.numpy as jnp
@@ -428,6 +453,15 @@ def test_compile_profile_sees_compiles_in_the_tests_subprocesses(tmp_path):
     for name in ("test_in_process", "test_in_a_subprocess"):
         assert rows[name]["compiles"] >= 1 and rows[name]["compile_s"] > 0, rows
         assert rows[name]["processes"] == 1, rows  # the worker, or only the subprocess
+    # XLA's own compiles, by program (the table's rows: the JSON keeps programs of 1 s or
+    # more): each test's lambda, once, in its own process
+    table = json.loads(out.read_text())["table"]
+    lambdas = [line.split("|") for line in table if line.startswith("| jit__lambda |")]
+    assert sorted(cells[7].strip() for cells in lambdas) == [
+        "test_in_a_subprocess",
+        "test_in_process",
+    ], table
+    assert all(cells[3].strip() == "1" and cells[4].strip() == "1" for cells in lambdas), table
 
 
 def test_table1_says_when_each_method_first_reached_levels_below_the_threshold(tmp_path):
