@@ -14,6 +14,10 @@ environment, which the subprocesses inherit. A process that dies by a signal
 (the crash tests' SIGKILLs) writes nothing, so those are missing. The listener itself
 costs nearly nothing, but the seconds are those of a run in which everything else ran
 too: compare tests of one run, and time the suite with test_suite_time.py.
+
+It also lists XLA's real compiles by program (name and persistent-cache key; reads from
+the cache left out): how often and in how many processes each was compiled, so a
+program compiled twice that one fixture or the suite's cache could have shared shows.
 """
 
 from __future__ import annotations
@@ -67,10 +71,14 @@ def _dump():
 def _watch_compiler(compiler):
     # XLA's real compiles, one record per program: JAX's compile-duration event also
     # counts the programs read from the persistent cache, and names no program
-    resolve, compile_ = compiler._resolve_compilation_strategy, compiler.backend_compile_and_load
-    def resolve_and_remember(computation, devices, options, backend, pgle, multi, name, *a):
-        out = resolve(computation, devices, options, backend, pgle, multi, name, *a)
-        _last.program = (name, out[0])
+    # (private JAX functions, jaxlib 0.9.2's: where they are missing, no records)
+    resolve = getattr(compiler, "_resolve_compilation_strategy", None)
+    compile_ = getattr(compiler, "backend_compile_and_load", None)
+    if resolve is None or compile_ is None:
+        return
+    def resolve_and_remember(*a, **kw):
+        out = resolve(*a, **kw)  # (cache key or None, options)
+        _last.program = (kw.get("module_name", a[6] if len(a) > 6 else "?"), out[0])
         return out
     def timed_compile(*args, **kwargs):
         name, key = getattr(_last, "program", ("?", None))
@@ -143,8 +151,9 @@ def programs(lines: list[dict]) -> list[dict]:
     """XLA's real compiles (persistent-cache reads left out), one row per program: its
     name, its persistent-cache key (None where the cache was off, so such compiles are
     told apart by name only), how often and in how many processes it was compiled, the
-    seconds, and the tests that compiled it (the first 5, and how many). A program compiled more than once with
-    the same key is work a shared cache or a shared fixture could have saved."""
+    seconds, and the tests that compiled it (the first 5, and how many). A program
+    compiled more than once with the same key is work that a shared cache or a shared
+    fixture could have saved."""
     rows: dict[tuple, dict] = {}
     for process, line in enumerate(lines):
         for name, key, seconds, test in line.get("programs", []):
@@ -172,6 +181,12 @@ def programs(lines: list[dict]) -> list[dict]:
         row["n_tests"], row["tests"] = len(row["tests"]), row["tests"][:5]  # the first 5
         out.append(row)
     return sorted(out, key=lambda r: (-r["repeat_s"], -r["compile_s"]))
+
+
+def _kept(row: dict) -> bool:
+    """A program the JSON lists: 1 s or more, or compiled again for 0.1 s or more (a
+    suite compiles thousands of small eager programs; the rest are summed apart)."""
+    return row["compile_s"] >= 1.0 or row["repeat_s"] >= 0.1
 
 
 def _programs_table(rows: list[dict], top: int) -> list[str]:
@@ -277,14 +292,10 @@ def main(argv: list[str] | None = None) -> int:
         returncode=proc.returncode,
         processes=len(lines),
         cold=os.environ.get("SICM_NO_COMPILATION_CACHE") == "1",
-        # the programs that matter: 1 s or more, or compiled again for 0.1 s or more (a
-        # suite compiles thousands of small eager programs; they are summed apart)
-        programs=[r for r in compiled if r["compile_s"] >= 1.0 or r["repeat_s"] >= 0.1],
+        programs=[r for r in compiled if _kept(r)],
         other_programs={
-            "programs": sum(r["compile_s"] < 1.0 and r["repeat_s"] < 0.1 for r in compiled),
-            "compile_s": sum(
-                r["compile_s"] for r in compiled if r["compile_s"] < 1.0 and r["repeat_s"] < 0.1
-            ),
+            "programs": sum(not _kept(r) for r in compiled),
+            "compile_s": sum(r["compile_s"] for r in compiled if not _kept(r)),
         },
     )
     return proc.returncode
