@@ -1,6 +1,8 @@
 """How exported Push / PickAndPlace policies fail: each failed episode of Gymnasium-
 Robotics' own FetchX-v4 (native MuJoCo, the env the paper trained in) sorted into one
-failure mode, and success by the block's initial distance from the goal. What a test
+failure mode, and success by the block's initial distance from the goal and by the
+goal's height (PickAndPlace's goals in the air); each miss's goal height and how high
+the block went. What a test
 success rate alone does not say: whether the misses are out of time, knocked off the
 table, never touched, or passed through the goal and left it.
 
@@ -33,6 +35,9 @@ MOVED = 0.005  # a block displaced by more than this has been touched
 FELL = 0.05  # ... and one this far below its resting height has left the table
 MODES = ("fell", "untouched", "reached_then_left", "short", "far")
 DISTANCE_BINS = (0.0, 0.1, 0.2, 0.3, 1.0)  # the block's initial xy distance to the goal (m)
+# the goal's height above the block's resting place (m): on the table (Push; PickAndPlace
+# half the time), then PickAndPlace's air goals, up to 0.45 m (reference.md)
+HEIGHT_BINS = (-1.0, 0.01, 0.15, 0.3, 1.0)
 
 
 def failure_mode(block: np.ndarray, goal: np.ndarray, threshold: float = THRESHOLD) -> str:
@@ -48,6 +53,37 @@ def failure_mode(block: np.ndarray, goal: np.ndarray, threshold: float = THRESHO
     if np.any(distance[1:] < threshold):
         return "reached_then_left"
     return "short" if distance[-1] < 2 * threshold else "far"
+
+
+def binned(values: np.ndarray, success: np.ndarray, edges: tuple) -> list[dict]:
+    """Success per bin [lo, hi) of `values`, for the bins that hold episodes."""
+    bins = []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        inside = (values >= lo) & (values < hi)
+        if inside.any():
+            bins.append(
+                {
+                    "from_m": lo,
+                    "to_m": hi,
+                    "episodes": int(inside.sum()),
+                    "success": float(success[inside].mean()),
+                }
+            )
+    return bins
+
+
+def _pooled_table(rows: list[dict], key: str, title: str, label: str) -> list[str]:
+    """The policies' bins of `key` pooled: episodes and success per bin."""
+    pooled: dict[tuple, list] = {}
+    for r in rows:
+        for b in r[key]:
+            pooled.setdefault((b["from_m"], b["to_m"]), []).append((b["episodes"], b["success"]))
+    lines = ["", title, "", f"| {label} | episodes | success |", "|---|---:|---:|"]
+    for (lo, hi), parts in sorted(pooled.items()):
+        n = sum(k for k, _ in parts)
+        s = sum(k * v for k, v in parts) / n
+        lines.append(f"| {max(lo, 0.0):.2f}-{hi:.2f} | {n} | {s:.3f} |")
+    return lines
 
 
 def rollout(policy: Policy, env, seed: int) -> dict:
@@ -86,21 +122,19 @@ def main(argv: list[str] | None = None) -> int:
                 mode = failure_mode(e["block"], e["goal"])
                 modes[mode] += 1
                 final = float(np.linalg.norm(e["block"][-1] - e["goal"]))
-                failed.append({"episode": args.seed + i, "mode": mode, "final_distance": final})
-        start = np.array([np.linalg.norm(e["block"][0, :2] - e["goal"][:2]) for e in episodes])
-        success = np.array([e["success"] for e in episodes], np.float64)
-        bins = []
-        for lo, hi in zip(DISTANCE_BINS[:-1], DISTANCE_BINS[1:]):
-            inside = (start >= lo) & (start < hi)
-            if inside.any():
-                bins.append(
+                lift = e["block"][:, 2] - e["block"][0, 2]
+                failed.append(
                     {
-                        "from_m": lo,
-                        "to_m": hi,
-                        "episodes": int(inside.sum()),
-                        "success": float(success[inside].mean()),
+                        "episode": args.seed + i,
+                        "mode": mode,
+                        "final_distance": final,
+                        "goal_height": float(e["goal"][2] - e["block"][0, 2]),
+                        "max_lift": float(lift.max()),
                     }
                 )
+        start = np.array([np.linalg.norm(e["block"][0, :2] - e["goal"][:2]) for e in episodes])
+        height = np.array([e["goal"][2] - e["block"][0, 2] for e in episodes])
+        success = np.array([e["success"] for e in episodes], np.float64)
         rows.append(
             {
                 "policy": path,
@@ -108,7 +142,8 @@ def main(argv: list[str] | None = None) -> int:
                 "episodes": args.episodes,
                 "success": float(success.mean()),
                 "modes": modes,
-                "by_initial_distance": bins,
+                "by_initial_distance": binned(start, success, DISTANCE_BINS),
+                "by_goal_height": binned(height, success, HEIGHT_BINS),
                 "failed": failed,
             }
         )
@@ -121,16 +156,18 @@ def main(argv: list[str] | None = None) -> int:
         lines.append(
             f"| {r['policy']} | {r['env']} | {r['episodes']} | {r['success']:.3f} | {counts} |"
         )
-    lines += ["", "success by the block's initial distance to the goal (all policies pooled)", ""]
-    pooled: dict[tuple, list] = {}
-    for r in rows:
-        for b in r["by_initial_distance"]:
-            pooled.setdefault((b["from_m"], b["to_m"]), []).append((b["episodes"], b["success"]))
-    lines += ["| initial distance (m) | episodes | success |", "|---|---:|---:|"]
-    for (lo, hi), parts in sorted(pooled.items()):
-        n = sum(k for k, _ in parts)
-        s = sum(k * v for k, v in parts) / n
-        lines.append(f"| {lo:.1f}-{hi:.1f} | {n} | {s:.3f} |")
+    lines += _pooled_table(
+        rows,
+        "by_initial_distance",
+        "success by the block's initial distance to the goal (all policies pooled)",
+        "initial distance (m)",
+    )
+    lines += _pooled_table(
+        rows,
+        "by_goal_height",
+        "success by the goal's height above the block's resting place (all policies pooled)",
+        "goal height (m)",
+    )
     report.save("failure_modes.py", argv, args.out, rows, lines)
     return 0
 

@@ -339,6 +339,48 @@ def test_failure_modes_sorts_hand_made_block_paths():
     assert mode(np.array([goal] + [rest] * 3), goal) == "far"
 
 
+def test_failure_modes_bins_success_by_value():
+    """Hand-made values: each bin [lo, hi) counts its episodes and their mean success;
+    empty bins are left out, and a value on an edge goes to the upper bin."""
+    binned = load("failure_modes.py").binned
+    values = np.array([0.0, 0.05, 0.1, 0.25, 0.29, 0.5])
+    success = np.array([1.0, 0.0, 1.0, 1.0, 0.0, 1.0])
+    got = binned(values, success, (0.0, 0.1, 0.2, 0.3, 1.0))
+    assert [(b["from_m"], b["to_m"], b["episodes"], b["success"]) for b in got] == [
+        (0.0, 0.1, 2, 0.5),
+        (0.1, 0.2, 1, 1.0),
+        (0.2, 0.3, 2, 0.5),
+        (0.3, 1.0, 1, 1.0),
+    ]
+    assert binned(values, success, (2.0, 3.0)) == []
+
+
+def test_failure_modes_on_fetchpickandplace_accounts_for_every_episode(tmp_path):
+    """The script on a committed PickAndPlace policy, 6 episodes of FetchPickAndPlace-v4:
+    the bins of both kinds hold every episode and average to its success, every miss has
+    one mode, and each miss's goal height is in the task's range (reference.md: up to
+    0.45 m above the table)."""
+    import json
+
+    policy = os.path.join(
+        ROOT, "results", "v2", "runs", "pick_and_place", "ddpg_her_per", "seed1", "policy_seed1"
+    )
+    out = tmp_path / "fm.json"
+    main = load("failure_modes.py").main
+    assert main([policy, "--episodes", "6", "--out", str(out)]) == 0
+    (row,) = json.loads(out.read_text())["rows"]
+    assert row["env"] == "FetchPickAndPlace-v4" and row["episodes"] == 6
+    misses = round(6 * (1 - row["success"]))
+    assert len(row["failed"]) == misses == sum(row["modes"].values())
+    for key in ("by_initial_distance", "by_goal_height"):
+        bins = row[key]
+        assert sum(b["episodes"] for b in bins) == 6, key
+        mean = sum(b["episodes"] * b["success"] for b in bins) / 6
+        assert abs(mean - row["success"]) < 1e-9, key
+    for f in row["failed"]:
+        assert -0.01 <= f["goal_height"] <= 0.46 and f["max_lift"] >= -0.01, f
+
+
 def test_suite_env_hands_down_no_cache_that_importing_sicm_jax_named():
     """Importing sicm_jax in the timing script sets JAX_COMPILATION_CACHE_DIR to the
     machine's cache: the `none` and `empty` suites must not inherit it (a `none` run
