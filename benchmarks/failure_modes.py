@@ -2,9 +2,9 @@
 Robotics' own FetchX-v4 (native MuJoCo, the env the paper trained in) sorted into one
 failure mode, and success by the block's initial distance from the goal and by the
 goal's height (PickAndPlace's goals in the air); each miss's goal height and how high
-the block went. What a test
-success rate alone does not say: whether the misses are out of time, knocked off the
-table, never touched, or passed through the goal and left it.
+the block went. What a test success rate alone does not say: whether the misses are
+out of time, knocked off the table, never touched, or passed through the goal and left
+it.
 
 Episode i is reset with seed `seed + i`, as `benchmarks/transfer.py` and
 `python -m sicm_jax.deploy` do, so the episodes are the same for every policy.
@@ -115,26 +115,24 @@ def main(argv: list[str] | None = None) -> int:
         env = make_gym(envs.gym_id(task))
         episodes = [rollout(policy, env, args.seed + i) for i in range(args.episodes)]
         env.close()
+        start = np.array([np.linalg.norm(e["block"][0, :2] - e["goal"][:2]) for e in episodes])
+        height = np.array([e["goal"][2] - e["block"][0, 2] for e in episodes])
+        success = np.array([e["success"] for e in episodes], np.float64)
         modes = {m: 0 for m in MODES}
         failed = []
         for i, e in enumerate(episodes):
             if not e["success"]:
                 mode = failure_mode(e["block"], e["goal"])
                 modes[mode] += 1
-                final = float(np.linalg.norm(e["block"][-1] - e["goal"]))
-                lift = e["block"][:, 2] - e["block"][0, 2]
                 failed.append(
                     {
                         "episode": args.seed + i,
                         "mode": mode,
-                        "final_distance": final,
-                        "goal_height": float(e["goal"][2] - e["block"][0, 2]),
-                        "max_lift": float(lift.max()),
+                        "final_distance": float(np.linalg.norm(e["block"][-1] - e["goal"])),
+                        "goal_height": float(height[i]),
+                        "max_lift": float(np.max(e["block"][:, 2] - e["block"][0, 2])),
                     }
                 )
-        start = np.array([np.linalg.norm(e["block"][0, :2] - e["goal"][:2]) for e in episodes])
-        height = np.array([e["goal"][2] - e["block"][0, 2] for e in episodes])
-        success = np.array([e["success"] for e in episodes], np.float64)
         rows.append(
             {
                 "policy": path,
