@@ -64,7 +64,20 @@ def main(argv: list[str] | None = None) -> int:
         default=[0.5, 0.9],
         help="print each run's first test round at these success levels (default 0.5 0.9)",
     )
+    p.add_argument(
+        "--plateau",
+        type=int,
+        nargs=2,
+        action="append",
+        default=[],
+        metavar=("FROM", "TO"),
+        help="print each run's mean test success over its test rounds between FROM and TO "
+        "training episodes (repeatable)",
+    )
     args = p.parse_args(argv)
+    for first, last in args.plateau:
+        if not 0 <= first <= last:
+            p.error(f"--plateau {first} {last}: needs 0 <= FROM <= TO")
     experiment = ex.load_experiment(args.experiment)
     budget = ex.Budget(epochs=args.epochs, seeds=args.seeds)
     runs = [
@@ -106,6 +119,8 @@ def main(argv: list[str] | None = None) -> int:
         )
         for threshold in args.thresholds:
             print(f"  {crossings_line(rows, threshold)}")
+        for first, last in args.plateau:
+            print(f"  {plateau_line(rows, first, last)}")
     return 2 if refused else 0
 
 
@@ -116,6 +131,19 @@ def crossings_line(rows: list[dict], threshold: float) -> str:
     seeds = " / ".join(name(e) for e in ex.seed_crossings(rows, threshold))
     mean = name(ex.episodes_to_threshold(rows, threshold))
     return f">= {100 * threshold:g}%: per seed {seeds}; mean over seeds {mean}"
+
+
+def plateau_line(rows: list[dict], first: int, last: int) -> str:
+    """Mean test success over the test rounds between `first` and `last` episodes."""
+    level = ex.plateau(rows, first, last)
+    if level is None:
+        return f"{first:,}-{last:,} episodes: no test round"
+    seeds = " / ".join(f"{100 * s:.1f}" for s in level["per_seed"])
+    return (
+        f"{first:,}-{last:,} episodes: mean test success {100 * level['mean']:.1f}% "
+        f"+- {100 * level['std_over_seeds']:.1f} over seeds ({seeds}%), "
+        f"{level['rounds']} test round{'s' * (level['rounds'] > 1)} at {level['from_episodes']:,}-{level['to_episodes']:,}"
+    )
 
 
 if __name__ == "__main__":

@@ -4,7 +4,9 @@ FetchX-v4 (native MuJoCo), on the same initial conditions.
 For each episode i, FetchX-v4 is reset with seed `seed + i`; our env is reset to that
 episode's goal and object position (`reset_to`), so the two success rates are paired.
 The policy runs through `sicm_jax.deploy.Policy` (numpy) in both. Prints a table and
-writes JSON.
+writes JSON, with each episode that succeeds in one env only (its index, goal height
+and, for the block tasks, the block's initial distance from the goal): the paired
+counts alone do not say whether the envs disagree at random or on borderline goals.
 
     python benchmarks/transfer.py results/runs/push/ddpg_her_sicm/policy_seed0 [...] \
         [--episodes 100] [--out benchmarks/results/transfer.json]
@@ -57,6 +59,38 @@ def mjx_success(policy: Policy, task: str, first: list[dict]) -> np.ndarray:
     return np.asarray(state.info["is_success"], np.float64)
 
 
+def paired(
+    ours: np.ndarray, theirs: np.ndarray, first: list[dict], seed: int, has_block: bool
+) -> dict:
+    """The paired counts of one policy's episodes (success [episodes] in our env and in
+    FetchX-v4, from the same initial observations `first`, episode i reset with seed
+    `seed + i`), and the episodes on which the two envs disagree: for the block tasks
+    with the goal's height above the block's resting place (0: a goal on the table) and
+    the block's initial distance from the goal; for Reach with the goal alone."""
+    ours, theirs = np.asarray(ours, bool), np.asarray(theirs, bool)
+    disagree = []
+    for i in np.flatnonzero(ours != theirs):
+        goal = np.asarray(first[i]["desired_goal"], np.float64)
+        row = {
+            "episode": int(i),
+            "seed": seed + int(i),
+            "succeeds_in": "mjx" if ours[i] else "gymnasium",
+            "goal": [float(x) for x in goal],
+        }
+        if has_block:
+            block = np.asarray(first[i]["observation"][3:6], np.float64)
+            row["goal_height"] = float(goal[2] - block[2])
+            row["initial_distance"] = float(np.linalg.norm(goal[:2] - block[:2]))
+        disagree.append(row)
+    return {
+        "both": int(np.sum(ours & theirs)),
+        "mjx_only": int(np.sum(ours & ~theirs)),
+        "gymnasium_only": int(np.sum(~ours & theirs)),
+        "neither": int(np.sum(~ours & ~theirs)),
+        "disagreements": disagree,
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _policy_args.parse(__doc__, "benchmarks/results/transfer.json", 100, argv)
     policies = _policy_args.load_all(args.policies)
@@ -77,9 +111,7 @@ def main(argv: list[str] | None = None) -> int:
                 "mjx_success": float(ours.mean()),
                 "gymnasium_success": float(theirs.mean()),
                 "gap_points": float(100 * (ours.mean() - theirs.mean())),
-                "both": int((ours * theirs).sum()),
-                "mjx_only": int((ours * (1 - theirs)).sum()),
-                "gymnasium_only": int(((1 - ours) * theirs).sum()),
+                **paired(ours, theirs, first, args.seed, has_block=task != "reach"),
             }
         )
     lines = [
@@ -92,6 +124,19 @@ def main(argv: list[str] | None = None) -> int:
             f"{r['gymnasium_success']:.2f} | {r['gap_points']:+.0f} | "
             f"{r['both']} / {r['mjx_only']} / {r['gymnasium_only']} |"
         )
+    for r in rows:
+        for d in r["disagreements"]:
+            where = "MJX" if d["succeeds_in"] == "mjx" else "FetchX-v4"
+            block = (
+                f"; goal {round(100 * d['goal_height'])} cm above the block's rest, "
+                f"block {round(100 * d['initial_distance'])} cm from it"
+                if "goal_height" in d
+                else ""
+            )
+            lines.append(
+                f"- {r['policy']} episode {d['episode']} (seed {d['seed']}): succeeds in "
+                f"{where} only{block}"
+            )
     report.save("transfer.py", argv, args.out, rows, lines)
     return 0
 

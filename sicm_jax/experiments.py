@@ -312,6 +312,26 @@ def held_threshold(rows: list[dict[str, Any]], threshold: float, patience: int) 
     return None
 
 
+def plateau(rows: list[dict[str, Any]], first: int, last: int) -> dict[str, Any] | None:
+    """Mean test success over the test rounds held between `first` and `last` training
+    episodes (both included): each seed's mean, and their mean and std. A number for
+    where curves run level, which the first crossings do not describe. None if no
+    round falls in the range."""
+    episodes, success = test_rounds(rows)
+    inside = (episodes >= first) & (episodes <= last)
+    if not inside.any():
+        return None
+    per_seed = success[inside].mean(axis=0)
+    return {
+        "rounds": int(inside.sum()),
+        "from_episodes": int(episodes[inside][0]),
+        "to_episodes": int(episodes[inside][-1]),
+        "per_seed": [float(s) for s in per_seed],
+        "mean": float(per_seed.mean()),
+        "std_over_seeds": float(per_seed.std()),
+    }
+
+
 def compute_seconds(rows: list[dict[str, Any]]) -> dict[str, float]:
     """Wall time of the logged epochs. Every epoch of a run does the same work, so the
     fastest one (`per_epoch_s`) is the estimate least disturbed by what else slowed some

@@ -162,10 +162,22 @@ def test_the_campaign_scripts_check_arguments_and_collect_without_loading_jax(tm
     r = blocked("table1.py", "--envs", "reach", "--collect-only", "--quiet", "--root", root)
     assert r.returncode == 0, r.stderr[-2000:]
     assert "| DDPG+HER | 2,240 |" in (tmp_path / "table1.md").read_text()
+    r = blocked("curves.py", "fig3_reach", "--plateau", "800", "400")
+    assert r.returncode == 2 and "needs 0 <= FROM <= TO" in r.stderr, r.stderr[-2000:]
     r = blocked(
-        "curves.py", "fig3_reach", "--methods", "ddpg_her", "--collect-only", "--root", root
+        "curves.py",
+        "fig3_reach",
+        "--methods",
+        "ddpg_her",
+        "--collect-only",
+        "--root",
+        root,
+        "--plateau",
+        "0",
+        "100000",
     )
     assert r.returncode == 0 and (tmp_path / "fig3_reach.png").stat().st_size > 0, r.stderr[-2000:]
+    assert "0-100,000 episodes: mean test success " in r.stdout, r.stdout
 
 
 @pytest.mark.parametrize("script", ["table1.py", "curves.py"])
@@ -353,6 +365,32 @@ def test_failure_modes_bins_success_by_value():
         (0.3, 1.0, 1, 1.0),
     ]
     assert binned(values, success, (2.0, 3.0)) == []
+
+
+def test_transfer_pairs_episodes_and_lists_those_the_envs_disagree_on():
+    """Five made-up paired episodes (seeds 10-14): the counts of both / one env only /
+    neither add up to the episodes, and the two that succeed in one env only are listed
+    with their goal's height above the block and the block's distance from the goal,
+    worked out by hand; Reach (no block) lists the goal alone."""
+    paired = load("transfer.py").paired
+    ours = np.array([1.0, 0.0, 1.0, 0.0, 1.0])
+    theirs = np.array([1.0, 1.0, 0.0, 0.0, 1.0])
+    block = [1.3, 0.75, 0.425]
+    goals = [[1.3, 0.75, 0.425], [1.3, 0.95, 0.725], [1.6, 1.15, 0.425]]
+    first = [
+        {"observation": np.array([0.0] * 3 + block + [0.0] * 19), "desired_goal": np.array(g)}
+        for g in (goals * 2)[:5]
+    ]
+    got = paired(ours, theirs, first, 10, has_block=True)
+    assert (got["both"], got["mjx_only"], got["gymnasium_only"], got["neither"]) == (2, 1, 1, 1)
+    one, two = got["disagreements"]
+    assert (one["episode"], one["seed"], one["succeeds_in"]) == (1, 11, "gymnasium")
+    assert abs(one["goal_height"] - 0.3) < 1e-9 and abs(one["initial_distance"] - 0.2) < 1e-9
+    assert (two["episode"], two["seed"], two["succeeds_in"]) == (2, 12, "mjx")
+    assert abs(two["goal_height"]) < 1e-9 and abs(two["initial_distance"] - 0.5) < 1e-9
+    reach = paired(ours, theirs, first, 0, has_block=False)["disagreements"]
+    assert [d["goal"] for d in reach] == [goals[1], goals[2]]
+    assert not {"goal_height", "initial_distance"} & set(reach[0])
 
 
 def test_failure_modes_on_fetchpickandplace_accounts_for_every_episode(tmp_path):

@@ -7,7 +7,7 @@ from __future__ import annotations
 import os
 
 import pytest
-from bench_scripts import load
+from bench_scripts import ROOT, load
 
 from sicm_jax import experiments as ex
 from sicm_jax import provenance
@@ -207,3 +207,27 @@ def test_a_cell_by_seed_writes_its_log_once_every_seed_has_run_its_epochs(tmp_pa
     assert log["config"]["seeds"] == 5 and log["config"]["stop_at_success"] == 1.0
     assert [r["test_success"] for r in log["rows"]] == [r["test_success"] for r in joint["rows"]]
     assert log["rows"][-1]["stopped"] == joint["rows"][-1]["stopped"]
+
+
+def test_a_plateau_is_the_mean_of_the_raw_test_rounds_in_its_range():
+    """The committed PickAndPlace DDPG+HER log (3 seeds, a test round every 80
+    episodes): the plateau over 15,000-20,000 episodes is the mean, per seed and over
+    seeds, of the raw logged rounds in that range, summed here by hand from the JSON."""
+    import json
+
+    import numpy as np
+
+    path = os.path.join(ROOT, "results", "v2", "runs", "pick_and_place", "ddpg_her")
+    inside = []
+    with open(os.path.join(path, "metrics.jsonl")) as f:
+        for row in map(json.loads, f):
+            inside += [t["test_success"] for t in row["tests"] if 15_000 <= t["episodes"] <= 20_000]
+    assert len(inside) > 10
+    per_seed = [sum(s[k] for s in inside) / len(inside) for k in range(3)]
+    got = ex.plateau(ex.read_log(path)["rows"], 15_000, 20_000)
+    assert got["rounds"] == len(inside)
+    assert np.allclose(got["per_seed"], per_seed)
+    assert abs(got["mean"] - sum(per_seed) / 3) < 1e-12
+    assert abs(got["std_over_seeds"] - float(np.std(per_seed))) < 1e-12
+    assert 15_000 <= got["from_episodes"] <= got["to_episodes"] <= 20_000
+    assert ex.plateau(ex.read_log(path)["rows"], 1, 10) is None  # no round before 80
