@@ -39,7 +39,9 @@ def initial_conditions(env_id: str, episodes: int, seed: int) -> list[dict]:
     return out
 
 
-def mjx_success(policy: Policy, task: str, first: list[dict]) -> np.ndarray:
+def mjx_success(policy: Policy, task: str, first: list[dict]) -> tuple[np.ndarray, np.ndarray]:
+    """Each episode's success in our env and its final distance between achieved and
+    desired goal (m)."""
     import jax  # here: a bad flag or policy file costs no JAX start-up
     import jax.numpy as jnp
 
@@ -56,17 +58,26 @@ def mjx_success(policy: Policy, task: str, first: list[dict]) -> np.ndarray:
     for _ in range(env.episode_length):
         obs = jax.device_get(state.obs)
         state = step(state, jnp.asarray(policy(obs["observation"], obs["desired_goal"])))
-    return np.asarray(state.info["is_success"], np.float64)
+    obs = jax.device_get(state.obs)
+    distance = np.linalg.norm(obs["achieved_goal"] - obs["desired_goal"], axis=-1)
+    return np.asarray(state.info["is_success"], np.float64), distance.astype(np.float64)
 
 
 def paired(
-    ours: np.ndarray, theirs: np.ndarray, first: list[dict], seed: int, has_block: bool
+    ours: np.ndarray,
+    theirs: np.ndarray,
+    first: list[dict],
+    seed: int,
+    has_block: bool,
+    final_distances: tuple[np.ndarray, np.ndarray],
 ) -> dict:
     """The paired counts of one policy's episodes (success [episodes] in our env and in
     FetchX-v4, from the same initial observations `first`, episode i reset with seed
-    `seed + i`), and the episodes on which the two envs disagree: for the block tasks
-    with the goal's height above the block's resting place (0: a goal on the table) and
-    the block's initial distance from the goal; for Reach with the goal alone."""
+    `seed + i`), and the episodes on which the two envs disagree: each with its final
+    distance from the goal in both envs (`final_distances`: ours, theirs), so a reader
+    sees whether the two ended either side of the 5 cm threshold or far apart; for the
+    block tasks also the goal's height above the block's resting place (0: a goal on
+    the table) and the block's initial distance from the goal."""
     ours, theirs = np.asarray(ours, bool), np.asarray(theirs, bool)
     disagree = []
     for i in np.flatnonzero(ours != theirs):
@@ -76,6 +87,8 @@ def paired(
             "seed": seed + int(i),
             "succeeds_in": "mjx" if ours[i] else "gymnasium",
             "goal": [float(x) for x in goal],
+            "final_distance_mjx": float(final_distances[0][i]),
+            "final_distance_gymnasium": float(final_distances[1][i]),
         }
         if has_block:
             block = np.asarray(first[i]["observation"][3:6], np.float64)
@@ -101,8 +114,10 @@ def main(argv: list[str] | None = None) -> int:
         task = envs.canonical_name(policy.env)
         env_id = envs.gym_id(task)
         first = initial_conditions(env_id, args.episodes, args.seed)
-        ours = mjx_success(policy, task, first)
-        theirs = np.array(run_gymnasium(policy, env_id, args.episodes, args.seed)["successes"])
+        ours, our_distances = mjx_success(policy, task, first)
+        stock = run_gymnasium(policy, env_id, args.episodes, args.seed)
+        theirs = np.array(stock["successes"])
+        distances = (our_distances, np.array(stock["final_distances"]))
         rows.append(
             {
                 "policy": path,
@@ -111,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
                 "mjx_success": float(ours.mean()),
                 "gymnasium_success": float(theirs.mean()),
                 "gap_points": float(100 * (ours.mean() - theirs.mean())),
-                **paired(ours, theirs, first, args.seed, has_block=task != "reach"),
+                **paired(ours, theirs, first, args.seed, task != "reach", distances),
             }
         )
     lines = [
@@ -135,7 +150,8 @@ def main(argv: list[str] | None = None) -> int:
             )
             lines.append(
                 f"- {r['policy']} episode {d['episode']} (seed {d['seed']}): succeeds in "
-                f"{where} only{block}"
+                f"{where} only{block}; ends {100 * d['final_distance_mjx']:.1f} cm from the "
+                f"goal in MJX, {100 * d['final_distance_gymnasium']:.1f} cm in FetchX-v4"
             )
     report.save("transfer.py", argv, args.out, rows, lines)
     return 0

@@ -264,12 +264,14 @@ def rigid_transform(
 
 # ------------------------------------------------------------- gymnasium run
 def run_gymnasium(policy: Policy, env_id: str, episodes: int, seed: int = 0) -> dict:
-    """Closed loop on Gymnasium-Robotics' FetchX-v4 (native MuJoCo)."""
+    """Closed loop on Gymnasium-Robotics' FetchX-v4 (native MuJoCo): each episode's
+    success and its final distance between achieved and desired goal (m), which says
+    how near the 5 cm threshold a success or a miss ended."""
     from envs.reference import make_gym
 
     policy.check_layout(env_id)
     env = make_gym(env_id)
-    successes = []
+    successes, distances = [], []
     for ep in range(episodes):
         obs, _ = env.reset(seed=seed + ep)
         info = {"is_success": 0.0}
@@ -280,12 +282,14 @@ def run_gymnasium(policy: Policy, env_id: str, episodes: int, seed: int = 0) -> 
             )
             done = terminated or truncated
         successes.append(float(info["is_success"]))
+        distances.append(float(np.linalg.norm(obs["achieved_goal"] - obs["desired_goal"])))
     env.close()
     return {
         "env": env_id,
         "episodes": episodes,
         "success_rate": float(np.mean(successes)),
         "successes": successes,
+        "final_distances": distances,
     }
 
 

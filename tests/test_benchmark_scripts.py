@@ -370,8 +370,9 @@ def test_failure_modes_bins_success_by_value():
 def test_transfer_pairs_episodes_and_lists_those_the_envs_disagree_on():
     """Five made-up paired episodes (seeds 10-14): the counts of both / one env only /
     neither add up to the episodes, and the two that succeed in one env only are listed
-    with their goal's height above the block and the block's distance from the goal,
-    worked out by hand; Reach (no block) lists the goal alone."""
+    with their goal's height above the block, the block's distance from the goal
+    (worked out by hand) and their final distances in both envs; Reach (no block)
+    lists the goal alone."""
     paired = load("transfer.py").paired
     ours = np.array([1.0, 0.0, 1.0, 0.0, 1.0])
     theirs = np.array([1.0, 1.0, 0.0, 0.0, 1.0])
@@ -381,14 +382,17 @@ def test_transfer_pairs_episodes_and_lists_those_the_envs_disagree_on():
         {"observation": np.array([0.0] * 3 + block + [0.0] * 19), "desired_goal": np.array(g)}
         for g in (goals * 2)[:5]
     ]
-    got = paired(ours, theirs, first, 10, has_block=True)
+    ends = (np.array([0.01, 0.2, 0.049, 0.3, 0.0]), np.array([0.02, 0.03, 0.051, 0.3, 0.04]))
+    got = paired(ours, theirs, first, 10, True, ends)
     assert (got["both"], got["mjx_only"], got["gymnasium_only"], got["neither"]) == (2, 1, 1, 1)
     one, two = got["disagreements"]
     assert (one["episode"], one["seed"], one["succeeds_in"]) == (1, 11, "gymnasium")
     assert abs(one["goal_height"] - 0.3) < 1e-9 and abs(one["initial_distance"] - 0.2) < 1e-9
     assert (two["episode"], two["seed"], two["succeeds_in"]) == (2, 12, "mjx")
     assert abs(two["goal_height"]) < 1e-9 and abs(two["initial_distance"] - 0.5) < 1e-9
-    reach = paired(ours, theirs, first, 0, has_block=False)["disagreements"]
+    assert (one["final_distance_mjx"], one["final_distance_gymnasium"]) == (0.2, 0.03)
+    assert (two["final_distance_mjx"], two["final_distance_gymnasium"]) == (0.049, 0.051)
+    reach = paired(ours, theirs, first, 0, False, ends)["disagreements"]
     assert [d["goal"] for d in reach] == [goals[1], goals[2]]
     assert not {"goal_height", "initial_distance"} & set(reach[0])
 

@@ -216,3 +216,17 @@ def test_exporting_the_same_policy_again_leaves_the_files_alone(tmp_path):
         f.write("[1, 2]")
     export.write(path, params, config, env)
     assert Policy.load(path).meta["env"] == "reach"
+
+
+def test_gymnasium_rollouts_report_final_distances_that_match_success():
+    """A committed PickAndPlace policy, 4 episodes of FetchPickAndPlace-v4: each
+    episode's success is the task's own rule applied to the final distance reported
+    beside it (reference.md: success within 5 cm of the goal)."""
+    from sicm_jax.deploy import run_gymnasium
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    run = os.path.join(root, "results", "v2", "runs", "pick_and_place", "ddpg_her_per", "seed1")
+    got = run_gymnasium(Policy.load(os.path.join(run, "policy_seed1")), "FetchPickAndPlace-v4", 4)
+    assert len(got["final_distances"]) == len(got["successes"]) == 4
+    for success, distance in zip(got["successes"], got["final_distances"]):
+        assert success == float(distance < 0.05), (success, distance)
