@@ -5,17 +5,27 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
 
 from sicm_jax import cli
 from sicm_jax.deploy import Policy, PolicyFormatError
 
 
-def parse(doc: str, out: str, episodes: int, argv: list[str] | None) -> argparse.Namespace:
+def parse(
+    doc: str,
+    out: str,
+    episodes: int,
+    argv: list[str] | None,
+    extra: Callable[[argparse.ArgumentParser], None] | None = None,
+) -> argparse.Namespace:
+    """The shared options, and a script's own ones added by `extra`."""
     p = cli.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("policies", nargs="+", help="exported policy paths (.npz/.json or stem)")
     p.add_argument("--episodes", type=int, default=episodes)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=out)
+    if extra is not None:
+        extra(p)
     args = p.parse_args(argv)
     if args.episodes < 1:
         p.error("--episodes must be >= 1")

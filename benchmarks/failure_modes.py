@@ -7,10 +7,13 @@ out of time, knocked off the table, never touched, or passed through the goal an
 it.
 
 Episode i is reset with seed `seed + i`, as `benchmarks/transfer.py` and
-`python -m sicm_jax.deploy` do, so the episodes are the same for every policy.
+`python -m sicm_jax.deploy` do, so the episodes are the same for every policy. With
+`--sim mjx` the same episodes run in our MJX env instead (reset to FetchX-v4's goal and
+block position, as transfer.py does) and its misses are sorted the same way: whether
+the two simulators' misses are of one kind.
 
     python benchmarks/failure_modes.py results/v2/runs/push/ddpg_her_sicm/policy_seed{0,1,2,3,4} \
-        [--episodes 200] [--out benchmarks/results/failure_modes.json]
+        [--episodes 200] [--sim gymnasium|mjx] [--out benchmarks/results/failure_modes.json]
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import sys
 import _policy_args
 import numpy as np
 import report
+from _mjx_rollout import initial_conditions, rollouts
 
 import envs
 from envs.reference import make_gym
@@ -101,8 +105,29 @@ def rollout(policy: Policy, env, seed: int) -> dict:
     return {"success": bool(info["is_success"]), "block": np.array(blocks), "goal": goal}
 
 
+def mjx_episodes(policy: Policy, task: str, episodes: int, seed: int) -> list[dict]:
+    """The episodes of `rollout`, in our MJX env from FetchX-v4's initial conditions."""
+    first = initial_conditions(envs.gym_id(task), episodes, seed)
+    got = rollouts(policy, task, first)
+    return [
+        {"success": bool(s), "block": obs[:, 3:6], "goal": goal}
+        for s, obs, goal in zip(got["success"], got["observation"], got["desired_goal"])
+    ]
+
+
+def _sim_option(p) -> None:
+    p.add_argument(
+        "--sim",
+        choices=("gymnasium", "mjx"),
+        default="gymnasium",
+        help="run the episodes in FetchX-v4 (default) or in our MJX env",
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = _policy_args.parse(__doc__, "benchmarks/results/failure_modes.json", 200, argv)
+    args = _policy_args.parse(
+        __doc__, "benchmarks/results/failure_modes.json", 200, argv, _sim_option
+    )
     policies = _policy_args.load_all(args.policies)
     if policies is None:
         return 2
@@ -112,9 +137,12 @@ def main(argv: list[str] | None = None) -> int:
         if task == "reach":
             print(f"error: {path} is a Reach policy: there is no block to follow", file=sys.stderr)
             return 2
-        env = make_gym(envs.gym_id(task))
-        episodes = [rollout(policy, env, args.seed + i) for i in range(args.episodes)]
-        env.close()
+        if args.sim == "mjx":
+            episodes = mjx_episodes(policy, task, args.episodes, args.seed)
+        else:
+            env = make_gym(envs.gym_id(task))
+            episodes = [rollout(policy, env, args.seed + i) for i in range(args.episodes)]
+            env.close()
         start = np.array([np.linalg.norm(e["block"][0, :2] - e["goal"][:2]) for e in episodes])
         height = np.array([e["goal"][2] - e["block"][0, 2] for e in episodes])
         success = np.array([e["success"] for e in episodes], np.float64)
@@ -137,6 +165,7 @@ def main(argv: list[str] | None = None) -> int:
             {
                 "policy": path,
                 "env": envs.gym_id(task),
+                "sim": args.sim,
                 "episodes": args.episodes,
                 "success": float(success.mean()),
                 "modes": modes,
@@ -146,13 +175,14 @@ def main(argv: list[str] | None = None) -> int:
             }
         )
     lines = [
-        f"| policy | env | episodes | success | {' | '.join(MODES)} |",
-        "|---|---|---:|---:|" + "---:|" * len(MODES),
+        f"| policy | env | sim | episodes | success | {' | '.join(MODES)} |",
+        "|---|---|---|---:|---:|" + "---:|" * len(MODES),
     ]
     for r in rows:
         counts = " | ".join(str(r["modes"][m]) for m in MODES)
         lines.append(
-            f"| {r['policy']} | {r['env']} | {r['episodes']} | {r['success']:.3f} | {counts} |"
+            f"| {r['policy']} | {r['env']} | {r['sim']} | {r['episodes']} | "
+            f"{r['success']:.3f} | {counts} |"
         )
     lines += _pooled_table(
         rows,

@@ -4,9 +4,11 @@ FetchX-v4 (native MuJoCo), on the same initial conditions.
 For each episode i, FetchX-v4 is reset with seed `seed + i`; our env is reset to that
 episode's goal and object position (`reset_to`), so the two success rates are paired.
 The policy runs through `sicm_jax.deploy.Policy` (numpy) in both. Prints a table and
-writes JSON, with each episode that succeeds in one env only (its index, goal height
-and, for the block tasks, the block's initial distance from the goal): the paired
-counts alone do not say whether the envs disagree at random or on borderline goals.
+writes JSON, with each episode that succeeds in one env only: its index, its final
+distance from the goal in both envs and, for the block tasks, the goal's height and
+the block's initial distance from the goal. The paired counts alone do not say whether
+the envs disagree on close calls either side of the 5 cm threshold or far apart.
+`failure_modes.py --sim mjx` sorts our env's misses as it sorts FetchX-v4's.
 
     python benchmarks/transfer.py results/runs/push/ddpg_her_sicm/policy_seed0 [...] \
         [--episodes 100] [--out benchmarks/results/transfer.json]
@@ -27,40 +29,9 @@ import sys
 import _policy_args
 import numpy as np
 import report
+from _mjx_rollout import initial_conditions, rollouts
 
-from envs.reference import make_gym
-from sicm_jax.deploy import Policy, run_gymnasium
-
-
-def initial_conditions(env_id: str, episodes: int, seed: int) -> list[dict]:
-    stock = make_gym(env_id)
-    out = [stock.reset(seed=seed + i)[0] for i in range(episodes)]
-    stock.close()
-    return out
-
-
-def mjx_success(policy: Policy, task: str, first: list[dict]) -> tuple[np.ndarray, np.ndarray]:
-    """Each episode's success in our env and its final distance between achieved and
-    desired goal (m)."""
-    import jax  # here: a bad flag or policy file costs no JAX start-up
-    import jax.numpy as jnp
-
-    env = envs.make(task)
-    goals = jnp.asarray(np.stack([o["desired_goal"] for o in first]), jnp.float32)
-    if env.config.has_object:
-        objs = jnp.asarray(np.stack([o["observation"][3:5] for o in first]), jnp.float32)
-        reset = jax.jit(jax.vmap(env.reset_to))
-    else:
-        objs = jnp.zeros((len(first), 2))
-        reset = jax.jit(jax.vmap(lambda k, g, _: env.reset_to(k, g)))
-    step = jax.jit(jax.vmap(env.step))
-    state = reset(jax.random.split(jax.random.PRNGKey(0), len(first)), goals, objs)
-    for _ in range(env.episode_length):
-        obs = jax.device_get(state.obs)
-        state = step(state, jnp.asarray(policy(obs["observation"], obs["desired_goal"])))
-    obs = jax.device_get(state.obs)
-    distance = np.linalg.norm(obs["achieved_goal"] - obs["desired_goal"], axis=-1)
-    return np.asarray(state.info["is_success"], np.float64), distance.astype(np.float64)
+from sicm_jax.deploy import run_gymnasium
 
 
 def paired(
@@ -114,7 +85,9 @@ def main(argv: list[str] | None = None) -> int:
         task = envs.canonical_name(policy.env)
         env_id = envs.gym_id(task)
         first = initial_conditions(env_id, args.episodes, args.seed)
-        ours, our_distances = mjx_success(policy, task, first)
+        mjx = rollouts(policy, task, first)
+        ours = mjx["success"]
+        our_distances = np.linalg.norm(mjx["achieved_goal"][:, -1] - mjx["desired_goal"], axis=-1)
         stock = run_gymnasium(policy, env_id, args.episodes, args.seed)
         theirs = np.array(stock["successes"])
         distances = (our_distances, np.array(stock["final_distances"]))

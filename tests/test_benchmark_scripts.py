@@ -397,30 +397,50 @@ def test_transfer_pairs_episodes_and_lists_those_the_envs_disagree_on():
     assert not {"goal_height", "initial_distance"} & set(reach[0])
 
 
-def test_failure_modes_on_fetchpickandplace_accounts_for_every_episode(tmp_path):
-    """The script on a committed PickAndPlace policy, 6 episodes of FetchPickAndPlace-v4:
-    the bins of both kinds hold every episode and average to its success, every miss has
-    one mode, and each miss's goal height is in the task's range (reference.md: up to
-    0.45 m above the table)."""
+def test_failure_modes_and_transfer_on_both_simulators_agree_episode_by_episode(tmp_path):
+    """A committed PickAndPlace policy on 4 episodes (reset seeds 26-29), in one
+    process: failure_modes.py on FetchPickAndPlace-v4 and, with --sim mjx, on our env,
+    and transfer.py on both. Each failure_modes run's bins hold every episode and
+    average to its success, every miss has one mode, each miss's goal height is in the
+    task's range (reference.md: up to 0.45 m above the table); its success in each
+    simulator is transfer.py's for that simulator (other rollout code for FetchX-v4);
+    transfer's paired counts add up, and each episode it lists as met in one simulator
+    only ended within 5 cm there and at least 5 cm away in the other."""
     import json
 
     policy = os.path.join(
         ROOT, "results", "v2", "runs", "pick_and_place", "ddpg_her_per", "seed1", "policy_seed1"
     )
-    out = tmp_path / "fm.json"
-    main = load("failure_modes.py").main
-    assert main([policy, "--episodes", "6", "--out", str(out)]) == 0
+    episodes = ["--episodes", "4", "--seed", "26"]
+    success = {}
+    for sim in ("gymnasium", "mjx"):
+        out = tmp_path / f"fm_{sim}.json"
+        main = load("failure_modes.py").main
+        assert main([policy, *episodes, "--sim", sim, "--out", str(out)]) == 0
+        (row,) = json.loads(out.read_text())["rows"]
+        assert row["env"] == "FetchPickAndPlace-v4" and row["sim"] == sim
+        assert row["episodes"] == 4
+        misses = round(4 * (1 - row["success"]))
+        assert len(row["failed"]) == misses == sum(row["modes"].values()), sim
+        for key in ("by_initial_distance", "by_goal_height"):
+            bins = row[key]
+            assert sum(b["episodes"] for b in bins) == 4, (sim, key)
+            mean = sum(b["episodes"] * b["success"] for b in bins) / 4
+            assert abs(mean - row["success"]) < 1e-9, (sim, key)
+        for f in row["failed"]:
+            assert -0.01 <= f["goal_height"] <= 0.46 and f["max_lift"] >= -0.01, (sim, f)
+        success[sim] = row["success"]
+    out = tmp_path / "transfer.json"
+    assert load("transfer.py").main([policy, *episodes, "--out", str(out)]) == 0
     (row,) = json.loads(out.read_text())["rows"]
-    assert row["env"] == "FetchPickAndPlace-v4" and row["episodes"] == 6
-    misses = round(6 * (1 - row["success"]))
-    assert len(row["failed"]) == misses == sum(row["modes"].values())
-    for key in ("by_initial_distance", "by_goal_height"):
-        bins = row[key]
-        assert sum(b["episodes"] for b in bins) == 6, key
-        mean = sum(b["episodes"] * b["success"] for b in bins) / 6
-        assert abs(mean - row["success"]) < 1e-9, key
-    for f in row["failed"]:
-        assert -0.01 <= f["goal_height"] <= 0.46 and f["max_lift"] >= -0.01, f
+    assert (row["mjx_success"], row["gymnasium_success"]) == (success["mjx"], success["gymnasium"])
+    counts = [row[k] for k in ("both", "mjx_only", "gymnasium_only", "neither")]
+    assert sum(counts) == 4 and row["both"] + row["mjx_only"] == round(4 * success["mjx"])
+    assert len(row["disagreements"]) == row["mjx_only"] + row["gymnasium_only"]
+    for d in row["disagreements"]:
+        met, missed = ("mjx", "gymnasium") if d["succeeds_in"] == "mjx" else ("gymnasium", "mjx")
+        assert d[f"final_distance_{met}"] < 0.05 <= d[f"final_distance_{missed}"], d
+        assert 26 <= d["seed"] <= 29 and d["seed"] == 26 + d["episode"]
 
 
 def test_suite_env_hands_down_no_cache_that_importing_sicm_jax_named():
