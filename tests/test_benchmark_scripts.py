@@ -397,6 +397,52 @@ def test_transfer_pairs_episodes_and_lists_those_the_envs_disagree_on():
     assert not {"goal_height", "initial_distance"} & set(reach[0])
 
 
+def test_compare_failure_modes_pools_and_pairs_the_misses(tmp_path, capsys):
+    """Two made-up failure_modes.py files of the same two policies (10 and 20 episodes):
+    pooled success and modes, worked out by hand, and the misses paired by policy and
+    episode seed; files of other policies are refused with exit 2."""
+    import json
+
+    def row(policy, episodes, success, failed):
+        modes = {m: sum(f["mode"] == m for f in failed) for m in ("fell", "short", "far")}
+        return {"policy": policy, "episodes": episodes, "success": success,
+                "modes": modes, "failed": failed}  # fmt: skip
+
+    def miss(episode, mode):
+        return {"episode": episode, "mode": mode}
+
+    first = [
+        row("a", 10, 0.8, [miss(3, "fell"), miss(7, "short")]),
+        row("b", 20, 0.95, [miss(2, "far")]),
+    ]
+    second = [
+        row("a", 10, 0.9, [miss(7, "far")]),
+        row("b", 20, 0.9, [miss(2, "far"), miss(5, "fell")]),
+    ]
+    paths = []
+    for name, rows in (("gym", first), ("mjx", second)):
+        paths.append(str(tmp_path / f"{name}.json"))
+        with open(paths[-1], "w") as f:
+            json.dump({"rows": [{**r, "sim": name} for r in rows]}, f)
+    module = load("compare_failure_modes.py")
+    assert module.pooled(first)["success"] == (8 + 19) / 30
+    assert module.pooled(second)["modes"] == {
+        "fell": 1, "untouched": 0, "reached_then_left": 0, "short": 0, "far": 2
+    }  # fmt: skip
+    pair = module.shared(first, second)
+    assert (pair["both"], pair["first_only"], pair["second_only"]) == (2, 1, 1)
+    assert pair["first_only_modes"]["fell"] == 1 and pair["second_only_modes"]["fell"] == 1
+    out = tmp_path / "cmp.json"
+    assert module.main([*paths, "--out", str(out)]) == 0
+    (got,) = json.loads(out.read_text())["rows"]
+    assert got["first"]["sim"] == "gym" and got["second"]["episodes"] == 30 and got["both"] == 2
+    assert "misses in both: 2; in the first only (gym): 1 (fell 1)" in capsys.readouterr().out
+    with open(paths[1], "w") as f:
+        json.dump({"rows": second[:1]}, f)
+    assert module.main(paths) == 2
+    assert "other policies" in capsys.readouterr().err
+
+
 def test_failure_modes_and_transfer_on_both_simulators_agree_episode_by_episode(tmp_path):
     """A committed PickAndPlace policy on 4 episodes (reset seeds 26-29), in one
     process: failure_modes.py on FetchPickAndPlace-v4 and, with --sim mjx, on our env,
