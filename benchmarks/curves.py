@@ -139,10 +139,11 @@ def plateau_line(rows: list[dict], first: int, last: int) -> str:
     if level is None:
         return f"{first:,}-{last:,} episodes: no test round"
     seeds = " / ".join(f"{100 * s:.1f}" for s in level["per_seed"])
+    rounds = f"{level['rounds']} test round" + ("s" if level["rounds"] > 1 else "")
     return (
         f"{first:,}-{last:,} episodes: mean test success {100 * level['mean']:.1f}% "
         f"+- {100 * level['std_over_seeds']:.1f} over seeds ({seeds}%), "
-        f"{level['rounds']} test round{'s' * (level['rounds'] > 1)} at {level['from_episodes']:,}-{level['to_episodes']:,}"
+        f"{rounds} at {level['from_episodes']:,}-{level['to_episodes']:,}"
     )
 
 

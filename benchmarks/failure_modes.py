@@ -22,6 +22,7 @@ import _checkout  # noqa: F401  (this checkout's code, not an installed copy)
 
 # isort: split
 
+import argparse
 import sys
 
 import _policy_args
@@ -115,7 +116,7 @@ def mjx_episodes(policy: Policy, task: str, episodes: int, seed: int) -> list[di
     ]
 
 
-def _sim_option(p) -> None:
+def _sim_option(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--sim",
         choices=("gymnasium", "mjx"),
