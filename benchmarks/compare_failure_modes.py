@@ -40,10 +40,11 @@ def misses(rows: list[dict]) -> dict[tuple[str, int], str]:
 def shared(a: list[dict], b: list[dict]) -> dict:
     """The two files' misses matched episode by episode: missed in both, in the first
     only, in the second only (each with its modes there). Refuses files that did not
-    run the same policies on the same episodes."""
-    key = lambda rows: sorted((r["policy"], r["episodes"]) for r in rows)  # noqa: E731
+    run the same policies on the same episodes (count and first reset seed; files
+    written before rows recorded their seed ran the default, 0)."""
+    key = lambda rows: sorted((r["policy"], r["episodes"], r.get("seed", 0)) for r in rows)  # noqa: E731
     if key(a) != key(b):
-        raise ValueError("the files ran other policies or episode counts: nothing to pair")
+        raise ValueError("the files ran other policies, episode counts or seeds: nothing to pair")
     ma, mb = misses(a), misses(b)
     count = lambda keys, m: {x: sum(m[k] == x for k in keys) for x in MODES}  # noqa: E731
     only_a, only_b = sorted(set(ma) - set(mb)), sorted(set(mb) - set(ma))

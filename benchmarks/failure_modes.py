@@ -168,6 +168,7 @@ def main(argv: list[str] | None = None) -> int:
                 "env": envs.gym_id(task),
                 "sim": args.sim,
                 "episodes": args.episodes,
+                "seed": args.seed,  # episode i is reset with seed + i
                 "success": float(success.mean()),
                 "modes": modes,
                 "by_initial_distance": binned(start, success, DISTANCE_BINS),

@@ -441,6 +441,12 @@ def test_compare_failure_modes_pools_and_pairs_the_misses(tmp_path, capsys):
         json.dump({"rows": second[:1]}, f)
     assert module.main(paths) == 2
     assert "other policies" in capsys.readouterr().err
+    # the same policies and counts from other reset seeds: their episodes differ
+    with open(paths[1], "w") as f:
+        json.dump({"rows": [{**r, "seed": 100} for r in second]}, f)
+    assert module.main(paths) == 2
+    assert "seeds: nothing to pair" in capsys.readouterr().err
+    assert module.shared([{**r, "seed": 0} for r in first], second)["both"] == 2  # 0: default
 
 
 def test_failure_modes_and_transfer_on_both_simulators_agree_episode_by_episode(tmp_path):
@@ -465,7 +471,7 @@ def test_failure_modes_and_transfer_on_both_simulators_agree_episode_by_episode(
         assert main([policy, *episodes, "--sim", sim, "--out", str(out)]) == 0
         (row,) = json.loads(out.read_text())["rows"]
         assert row["env"] == "FetchPickAndPlace-v4" and row["sim"] == sim
-        assert row["episodes"] == 4
+        assert row["episodes"] == 4 and row["seed"] == 26
         misses = round(4 * (1 - row["success"]))
         assert len(row["failed"]) == misses == sum(row["modes"].values()), sim
         for key in ("by_initial_distance", "by_goal_height"):
