@@ -85,6 +85,7 @@ def main(argv: list[str] | None = None) -> int:
         for r in experiment["runs"]
         if args.methods is None or r["method"] in args.methods
     ]
+    cli.check_only_seeds(p, args.only_seed, [ex.run_config(r).seeds for r in runs])
     refused = 0
     if not args.collect_only:
         # JAX and MuJoCo load here, once the arguments are known to be good
@@ -93,7 +94,9 @@ def main(argv: list[str] | None = None) -> int:
         try:
             for r in runs:
                 stop = {} if args.no_stop else ex.stop_options(experiment, r, args.patience)
-                refused += not run_cell(r, stop, args.root, args.quiet, args.by_seed)
+                refused += not run_cell(
+                    r, stop, args.root, args.quiet, args.by_seed, args.only_seed
+                )
         except cli.RunInterrupted as e:  # saved at a chunk boundary: the same command resumes
             command = ["python", "benchmarks/curves.py", *(sys.argv[1:] if argv is None else argv)]
             return cli.report_interrupt(e, command)

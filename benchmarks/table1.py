@@ -322,6 +322,12 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     experiment = ex.load_experiment(args.experiment)
     budget = ex.Budget(epochs=args.epochs, seeds=args.seeds)
+    selected = [
+        budget.apply(r)
+        for r in experiment["runs"]
+        if r["env"] in args.envs and r["method"] in args.methods
+    ]
+    cli.check_only_seeds(p, args.only_seed, [ex.run_config(r).seeds for r in selected])
     t0 = time.time()
     refused = 0
     if not args.collect_only:
@@ -329,11 +335,11 @@ def main(argv: list[str] | None = None) -> int:
         from sicm_jax.runner import run_cell
 
         try:
-            for r in experiment["runs"]:
-                if r["env"] in args.envs and r["method"] in args.methods:
-                    r = budget.apply(r)
-                    stop = {} if args.no_stop else ex.stop_options(experiment, r, args.patience)
-                    refused += not run_cell(r, stop, args.root, args.quiet, args.by_seed)
+            for r in selected:
+                stop = {} if args.no_stop else ex.stop_options(experiment, r, args.patience)
+                refused += not run_cell(
+                    r, stop, args.root, args.quiet, args.by_seed, args.only_seed
+                )
         except cli.RunInterrupted as e:  # saved at a chunk boundary: the same command resumes
             command = ["python", "benchmarks/table1.py", *(sys.argv[1:] if argv is None else argv)]
             return cli.report_interrupt(e, command)

@@ -30,6 +30,33 @@ def add_by_seed_option(parser: argparse.ArgumentParser) -> None:
         "cell's log from theirs once all have finished; a cell that has a seed's directory "
         "always goes on this way",
     )
+    parser.add_argument(
+        "--only-seed",
+        type=int,
+        nargs="+",
+        default=None,
+        metavar="K",
+        help="with --by-seed (implied): run only these seeds of each cell now, so that a "
+        "session runs what it can finish (a seed's checkpoints stay on its machine); the "
+        "cell's log is written once all its seeds have run",
+    )
+
+
+def check_only_seeds(
+    parser: argparse.ArgumentParser, only: Sequence[int] | None, seeds: Sequence[int]
+) -> None:
+    """--only-seed's seeds must exist in every cell selected (`seeds`: each cell's seed
+    count): a seed past a cell's count would run nothing and say nothing."""
+    if only is None:
+        return
+    fewest = min(seeds, default=0)
+    bad = sorted({k for k in only if not 0 <= k < fewest})
+    if bad:
+        parser.error(
+            f"--only-seed {' '.join(map(str, bad))}: the cells selected have seeds 0-{fewest - 1}"
+            if fewest
+            else "--only-seed: no cell selected"
+        )
 
 
 def first_line(error: BaseException) -> str:

@@ -32,7 +32,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import jax
@@ -705,6 +705,7 @@ def run_cell(
     root: str,
     quiet: bool = False,
     by_seed: bool = False,
+    only_seeds: Sequence[int] | None = None,
 ) -> bool:
     """One cell of an experiment grid (`cell`: an experiments/*.json run, `stop`: its
     `stop_options`) through `run_or_report`: all its seeds in one run, or, with `by_seed`
@@ -712,9 +713,16 @@ def run_cell(
     one after another, the cell's log written from theirs once all have finished. Why by
     seed: the checkpoints live only on the machine that ran them, and a session may come
     up on another, so a cell lost with its machine costs all its seeds, one by seed one.
-    False if a run was refused (the others still ran)."""
+    `only_seeds` (implies by seed) runs just those seeds now. False if a run was refused
+    (the others still ran)."""
     out_dir = experiments.run_dir(root, cell)
     sharded = experiments.is_sharded(root, cell)
+    n_seeds = experiments.run_config(cell).seeds
+    if only_seeds is not None:
+        by_seed = True
+        bad = [k for k in only_seeds if not 0 <= k < n_seeds]
+        if bad:
+            raise ValueError(f"{out_dir} has seeds 0-{n_seeds - 1}, not {bad}")
     if not (by_seed or sharded):
         return run_or_report(experiments.run_config({**cell, **stop}), out_dir, quiet)
     if not sharded and os.path.exists(os.path.join(out_dir, "metrics.jsonl")):
@@ -725,7 +733,7 @@ def run_cell(
         )
         return False
     ok = True
-    for k in range(experiments.run_config(cell).seeds):
+    for k in range(n_seeds) if only_seeds is None else sorted(set(only_seeds)):
         shard = experiments.run_config(experiments.shard_run(cell, k))
         ok &= run_or_report(shard, experiments.shard_dir(root, cell, k), quiet)
     experiments.write_cell_log(root, cell, stop)

@@ -244,11 +244,51 @@ def test_a_cell_by_seed_hands_the_runner_each_seed_alone_with_that_seeds_key(
     assert "ran its seeds together, so it cannot go on by seed" in capsys.readouterr().err
 
 
-def ex_config(**kw):
+@pytest.mark.parametrize("script", ["table1.py", "curves.py"])
+def test_only_seed_runs_just_those_seeds_by_seed_and_refuses_a_seed_the_cell_lacks(
+    script, tmp_path, monkeypatch, capsys
+):
+    """--only-seed K runs seed K of the cell alone in RUN/seed{K}/ (by seed without the
+    flag), the same one-seed run --by-seed gives it, and no other; a seed past the cell's
+    count is refused before anything runs, with the seeds it has."""
+    from sicm_jax import runner
+
+    module = load(script)
+    calls = []
+    monkeypatch.setattr(
+        runner, "run_or_report", lambda c, out_dir, quiet: calls.append((c, out_dir)) or True
+    )
+    head = ["--envs", "reach"] if script == "table1.py" else ["fig3_reach"]
+    argv = [*head, "--methods", "ddpg_her", "--root", str(tmp_path), "--quiet", "--seeds", "3"]
+    module.main([*argv, "--by-seed"])
+    every = list(calls)
+    calls.clear()
+    module.main([*argv, "--only-seed", "2", "0", "2"])
+    cell = os.path.join(str(tmp_path), "runs", "reach", "ddpg_her")
+    assert [d for _, d in calls] == [os.path.join(cell, f"seed{k}") for k in (0, 2)]
+    assert [c for c, _ in calls] == [every[0][0], every[2][0]]
+    calls.clear()
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        module.main([*argv, "--only-seed", "1", "3"])
+    assert e.value.code == 2 and not calls
+    assert "--only-seed 3: the cells selected have seeds 0-2" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="has seeds 0-2, not \\[5\\]"):
+        runner.run_cell(ex_config_run(seeds=3), {}, str(tmp_path), True, only_seeds=[5])
+
+
+def ex_config_run(**kw):
+    """Table I's Reach DDPG+HER cell with `kw` changed."""
     from sicm_jax import experiments as ex
 
     run = next(r for r in ex.load_experiment("table1")["runs"] if r["env"] == "reach")
-    return ex.run_config({**run, **kw})
+    return {**run, **kw}
+
+
+def ex_config(**kw):
+    from sicm_jax import experiments as ex
+
+    return ex.run_config(ex_config_run(**kw))
 
 
 def test_suite_timeline_gives_each_workers_span_busy_time_and_files_in_order(tmp_path):
