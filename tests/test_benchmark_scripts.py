@@ -199,6 +199,21 @@ def test_table1_and_the_figures_run_a_shared_run_with_one_config(script, tmp_pat
     assert (stopped.epochs, stopped.test_every, stopped.seeds) == (25, 10, 5)
 
 
+def _recording_runner(script, tmp_path, monkeypatch):
+    """`script` with the runner replaced by a recorder of (config, out_dir) calls, and the
+    arguments that select Table I's Reach DDPG+HER cell at 3 seeds under `tmp_path`."""
+    from sicm_jax import runner
+
+    module = load(script)
+    calls = []
+    monkeypatch.setattr(
+        runner, "run_or_report", lambda c, out_dir, quiet: calls.append((c, out_dir)) or True
+    )
+    head = ["--envs", "reach"] if script == "table1.py" else ["fig3_reach"]
+    argv = [*head, "--methods", "ddpg_her", "--root", str(tmp_path), "--quiet", "--seeds", "3"]
+    return module, calls, argv
+
+
 @pytest.mark.parametrize("script", ["table1.py", "curves.py"])
 def test_a_cell_by_seed_hands_the_runner_each_seed_alone_with_that_seeds_key(
     script, tmp_path, monkeypatch, capsys
@@ -211,16 +226,9 @@ def test_a_cell_by_seed_hands_the_runner_each_seed_alone_with_that_seeds_key(
     import jax
     import numpy as np
 
-    from sicm_jax import runner
     from sicm_jax.train import seed_keys
 
-    module = load(script)
-    calls = []
-    monkeypatch.setattr(
-        runner, "run_or_report", lambda c, out_dir, quiet: calls.append((c, out_dir)) or True
-    )
-    head = ["--envs", "reach"] if script == "table1.py" else ["fig3_reach"]
-    argv = [*head, "--methods", "ddpg_her", "--root", str(tmp_path), "--quiet", "--seeds", "3"]
+    module, calls, argv = _recording_runner(script, tmp_path, monkeypatch)
     module.main([*argv, "--by-seed"])
     cell = os.path.join(str(tmp_path), "runs", "reach", "ddpg_her")
     assert [d for _, d in calls] == [os.path.join(cell, f"seed{k}") for k in range(3)]
@@ -253,13 +261,7 @@ def test_only_seed_runs_just_those_seeds_by_seed_and_refuses_a_seed_the_cell_lac
     count is refused before anything runs, with the seeds it has."""
     from sicm_jax import runner
 
-    module = load(script)
-    calls = []
-    monkeypatch.setattr(
-        runner, "run_or_report", lambda c, out_dir, quiet: calls.append((c, out_dir)) or True
-    )
-    head = ["--envs", "reach"] if script == "table1.py" else ["fig3_reach"]
-    argv = [*head, "--methods", "ddpg_her", "--root", str(tmp_path), "--quiet", "--seeds", "3"]
+    module, calls, argv = _recording_runner(script, tmp_path, monkeypatch)
     module.main([*argv, "--by-seed"])
     every = list(calls)
     calls.clear()
