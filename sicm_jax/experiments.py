@@ -315,9 +315,8 @@ def held_threshold(rows: list[dict[str, Any]], threshold: float, patience: int) 
 def plateau(rows: list[dict[str, Any]], first: int, last: int) -> dict[str, Any] | None:
     """Mean test success over the test rounds held between `first` and `last` training
     episodes (both included): each seed's mean, and their mean and std (numpy's, ddof=0,
-    as the curves' shading). A number for
-    where curves run level, which the first crossings do not describe. None if no
-    round falls in the range."""
+    as the curves' shading). A number for where curves run level, which the first
+    crossings do not describe. None if no round falls in the range."""
     episodes, success = test_rounds(rows)
     inside = (episodes >= first) & (episodes <= last)
     if not inside.any():
