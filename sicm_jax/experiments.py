@@ -26,6 +26,19 @@ EXPERIMENTS_DIR = os.path.join(
 )
 PAPER_SEEDS = 5
 
+# Test success is logged in float32, where k/80 lands below the exact fraction for some k
+# (72/80 = 0.9 is 0.89999998, 76/80 = 0.95 is 0.94999999), and a mean over seeds of such
+# values can too ((77 + 77 + 80) / 240 = 0.975 comes out 0.97499999). A fraction of n test
+# episodes moves in steps of 1/n, far above this, so the tolerance absorbs rounding only.
+SUCCESS_TOLERANCE = 1e-6
+
+
+def reaches(success: float, threshold: float) -> bool:
+    """Whether a logged test success (float32, or a mean of float32s) reaches
+    `threshold`, up to rounding (`SUCCESS_TOLERANCE`)."""
+    return success >= threshold - SUCCESS_TOLERANCE
+
+
 # Paper, Table I: episodes needed for the threshold success rate.
 PAPER_TABLE1 = {
     "reach": {"ddpg_her": 2240, "ddpg_her_per": 1100, "ddpg_her_sicm": 1220},
@@ -276,7 +289,7 @@ def first_crossing(
     prev_eps, prev_s = 0.0, 0.0
     for e, s in zip(episodes, success):
         s = float(s)
-        if s >= threshold - 1e-9:
+        if reaches(s, threshold):
             if not interpolate or s <= prev_s:
                 return int(e)
             return prev_eps + (threshold - prev_s) / (s - prev_s) * (float(e) - prev_eps)
@@ -306,7 +319,7 @@ def held_threshold(rows: list[dict[str, Any]], threshold: float, patience: int) 
     _, success = test_rounds(rows)
     held = 0
     for i, s in enumerate(success.mean(axis=1) if success.size else []):
-        held = held + 1 if s >= threshold - 1e-9 else 0
+        held = held + 1 if reaches(float(s), threshold) else 0
         if held >= patience:
             return i
     return None

@@ -669,16 +669,20 @@ def test_table1_says_when_each_method_first_reached_levels_below_the_threshold(t
     seeds reaches the level, and the seeds' median of their own first rounds."""
     import json
     import shutil
+    from fractions import Fraction
 
     def crossings(path: str, level: float) -> tuple[int | None, float | None]:
         rounds = []
         with open(path) as f:
             for row in map(json.loads, f):
                 rounds += [(t["episodes"], t["test_success"]) for t in row["tests"]]
-        mean = next((e for e, s in rounds if sum(s) / len(s) >= level - 1e-9), None)
+        # exact counts of the 80 test episodes (the logs' float32 rounds some k/80 below)
+        rounds = [(e, [round(x * 80) for x in s]) for e, s in rounds]
+        need = Fraction(str(level)) * 80
+        mean = next((e for e, s in rounds if Fraction(sum(s), len(s)) >= need), None)
         seeds = []
         for k in range(len(rounds[0][1])):
-            seeds.append(next((e for e, s in rounds if s[k] >= level - 1e-9), None))
+            seeds.append(next((e for e, s in rounds if s[k] >= need), None))
         ranked = sorted(seeds, key=lambda e: float("inf") if e is None else e)
         return mean, ranked[len(ranked) // 2]  # 5 seeds: the third
 

@@ -167,6 +167,37 @@ def test_test_rounds_crossings_and_the_stop_rule():
     assert x == 400 + (0.7 - 0.5) / (0.9 - 0.5) * 200
 
 
+def test_a_threshold_met_exactly_counts_as_reached_though_float32_rounds_it_below():
+    """The logs hold test success in float32, where 72/80 (0.9) and 76/80 (0.95) land
+    below the exact fraction, and so can a mean over seeds ((77 + 77 + 80) / 240 =
+    0.975). Every combination of 1 or 3 seeds' successful-episode counts out of 80: the
+    crossings, the stop rule and its message must follow the exact fraction
+    (`fractions.Fraction`), one episode short not reaching it."""
+    import itertools
+    import json
+    from fractions import Fraction
+
+    from sicm_jax.experiments import (
+        episodes_to_threshold,
+        held_threshold,
+        seed_crossings,
+        stop_message,
+    )
+
+    for seeds in (1, 3):
+        for counts in itertools.combinations_with_replacement(range(68, 81), seeds):
+            logged = json.loads(json.dumps([float(np.float32(k / 80)) for k in counts]))
+            tests = [{"episodes": e, "test_success": logged} for e in (80, 160)]
+            rows = [{"epoch": 1, "episodes": 160, "test_success": logged, "tests": tests}]
+            for thr in (0.9, 0.95, 0.975, 1.0):
+                exact = Fraction(sum(counts), 80 * seeds) >= Fraction(str(thr))
+                assert (episodes_to_threshold(rows, thr) == 80) is exact, (counts, thr)
+                assert (held_threshold(rows, thr, 2) == 1) is exact, (counts, thr)
+                assert (stop_message(rows, thr, 2) is not None) is exact, (counts, thr)
+                if seeds == 1:
+                    assert (seed_crossings(rows, thr) == [80]) is exact, (counts, thr)
+
+
 def test_rows_without_test_rounds_are_one_round_per_epoch():
     from sicm_jax.experiments import test_rounds
 
