@@ -24,8 +24,6 @@ import argparse
 import os
 import sys
 
-import numpy as np
-
 from sicm_jax import cli
 from sicm_jax import experiments as ex
 from sicm_jax.plot import plot
@@ -113,41 +111,8 @@ def main(argv: list[str] | None = None) -> int:
     out = plot(dirs, png, title, labels)
     print(f"wrote {out}")
     for r, d in zip(done, dirs):
-        rows = ex.read_log(d)["rows"]
-        final = rows[-1]["test_success"]
-        print(
-            f"{ex.run_name(r)}: {rows[-1]['episodes']:,} episodes, final test success "
-            f"{np.mean(final):.3f} +- {np.std(final):.3f} over {len(final)} seeds "
-            f"({' / '.join(f'{100 * s:.0f}' for s in final)}%)"
-        )
-        for threshold in args.thresholds:
-            print(f"  {crossings_line(rows, threshold)}")
-        for first, last in args.plateau:
-            print(f"  {plateau_line(rows, first, last)}")
+        print(ex.summary(ex.run_name(r), ex.read_log(d)["rows"], args.thresholds, args.plateau))
     return 2 if refused else 0
-
-
-def crossings_line(rows: list[dict], threshold: float) -> str:
-    """The first test round (training episodes before it) at which each seed, and the
-    mean over seeds, reached `threshold`; "never" within the logged rounds."""
-    name = lambda e: "never" if e is None else f"{int(e):,}"  # noqa: E731
-    seeds = " / ".join(name(e) for e in ex.seed_crossings(rows, threshold))
-    mean = name(ex.episodes_to_threshold(rows, threshold))
-    return f">= {100 * threshold:g}%: per seed {seeds}; mean over seeds {mean}"
-
-
-def plateau_line(rows: list[dict], first: int, last: int) -> str:
-    """Mean test success over the test rounds between `first` and `last` episodes."""
-    level = ex.plateau(rows, first, last)
-    if level is None:
-        return f"{first:,}-{last:,} episodes: no test round"
-    seeds = " / ".join(f"{100 * s:.1f}" for s in level["per_seed"])
-    rounds = f"{level['rounds']} test round" + ("s" if level["rounds"] > 1 else "")
-    return (
-        f"{first:,}-{last:,} episodes: mean test success {100 * level['mean']:.1f}% "
-        f"+- {100 * level['std_over_seeds']:.1f} over seeds ({seeds}%), "
-        f"{rounds} at {level['from_episodes']:,}-{level['to_episodes']:,}"
-    )
 
 
 if __name__ == "__main__":

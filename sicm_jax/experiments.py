@@ -345,6 +345,49 @@ def plateau(rows: list[dict[str, Any]], first: int, last: int) -> dict[str, Any]
     }
 
 
+def summary(
+    name: str,
+    rows: list[dict[str, Any]],
+    thresholds: list[float] = (),
+    plateaus: list[tuple[int, int]] = (),
+) -> str:
+    """A run's final test success per seed, then a line per threshold
+    (`crossings_line`) and per episode range (`plateau_line`): what the curve scripts
+    print under a plot."""
+    final = rows[-1]["test_success"]
+    lines = [
+        f"{name}: {rows[-1]['episodes']:,} episodes, final test success "
+        f"{np.mean(final):.3f} +- {np.std(final):.3f} over {len(final)} seeds "
+        f"({' / '.join(f'{100 * s:.0f}' for s in final)}%)"
+    ]
+    lines += [f"  {crossings_line(rows, t)}" for t in thresholds]
+    lines += [f"  {plateau_line(rows, a, b)}" for a, b in plateaus]
+    return "\n".join(lines)
+
+
+def crossings_line(rows: list[dict], threshold: float) -> str:
+    """The first test round (training episodes before it) at which each seed, and the
+    mean over seeds, reached `threshold`; "never" within the logged rounds."""
+    name = lambda e: "never" if e is None else f"{int(e):,}"  # noqa: E731
+    seeds = " / ".join(name(e) for e in seed_crossings(rows, threshold))
+    mean = name(episodes_to_threshold(rows, threshold))
+    return f">= {100 * threshold:g}%: per seed {seeds}; mean over seeds {mean}"
+
+
+def plateau_line(rows: list[dict], first: int, last: int) -> str:
+    """Mean test success over the test rounds between `first` and `last` episodes."""
+    level = plateau(rows, first, last)
+    if level is None:
+        return f"{first:,}-{last:,} episodes: no test round"
+    seeds = " / ".join(f"{100 * s:.1f}" for s in level["per_seed"])
+    rounds = f"{level['rounds']} test round" + ("s" if level["rounds"] > 1 else "")
+    return (
+        f"{first:,}-{last:,} episodes: mean test success {100 * level['mean']:.1f}% "
+        f"+- {100 * level['std_over_seeds']:.1f} over seeds ({seeds}%), "
+        f"{rounds} at {level['from_episodes']:,}-{level['to_episodes']:,}"
+    )
+
+
 def compute_seconds(rows: list[dict[str, Any]]) -> dict[str, float]:
     """Wall time of the logged epochs. Every epoch of a run does the same work, so the
     fastest one (`per_epoch_s`) is the estimate least disturbed by what else slowed some

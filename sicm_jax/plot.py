@@ -2,6 +2,7 @@
 one standard deviation over seeds shaded, one line per method.
 
     python -m sicm_jax.plot RUN_DIR [RUN_DIR ...] [--out curves.png] [--title T]
+        [--thresholds 0.5 0.9 ...] [--plateau FROM TO]
 
 Runs of the same method and env (several out_dirs of single seeds, or one vmapped
 multi-seed run) are pooled per method (or per label, where labels are given). Every
@@ -19,7 +20,7 @@ import numpy as np
 
 from sicm_jax import cli
 from sicm_jax.config import METHODS
-from sicm_jax.experiments import test_rounds
+from sicm_jax.experiments import read_log, summary, test_rounds
 
 
 def label(method: str) -> str:
@@ -115,13 +116,38 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("run_dirs", nargs="+")
     p.add_argument("--out", default="curves.png")
     p.add_argument("--title", default=None)
+    p.add_argument(
+        "--thresholds",
+        type=float,
+        nargs="*",
+        default=[],
+        help="print each run's first test round at these success levels, per seed and "
+        "for the mean over seeds",
+    )
+    p.add_argument(
+        "--plateau",
+        type=int,
+        nargs=2,
+        action="append",
+        default=[],
+        metavar=("FROM", "TO"),
+        help="print each run's mean test success over its test rounds between FROM and TO "
+        "training episodes (repeatable)",
+    )
     args = p.parse_args(argv)
+    for first, last in args.plateau:
+        if not 0 <= first <= last:
+            p.error(f"--plateau {first} {last}: needs 0 <= FROM <= TO")
     try:
         path = plot(args.run_dirs, args.out, args.title)
     except (FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(f"wrote {path}")
+    if args.thresholds or args.plateau:
+        for d in args.run_dirs:
+            rows = read_log(d)["rows"]
+            print(summary(d, rows, args.thresholds, [tuple(x) for x in args.plateau]))
     return 0
 
 

@@ -224,11 +224,39 @@ def test_table1_per_seed_summary_is_the_median_with_misses_counted_last():
         )
 
 
-def test_curves_prints_each_seeds_and_the_means_first_crossing():
-    from bench_scripts import load
+def test_the_plot_command_prints_each_seeds_and_the_means_first_crossing_and_plateau(
+    tmp_path, capsys
+):
+    """`python -m sicm_jax.plot RUN --thresholds ... --plateau A B` (what curves.py prints
+    under its plots, for any run directory, a seed's or an abandoned run's included), on
+    rows whose crossings and plateau are worked out by hand here; a reversed range is
+    refused with exit code 2."""
+    import json
 
-    curves = load("curves.py")
+    from sicm_jax import plot
+
     rows, _ = _rows_with_rounds()  # rounds every 200 episodes; means 0.1 0.5 0.9 1.0 ...
-    assert curves.crossings_line(rows, 0.5) == (">= 50%: per seed 600 / 400; mean over seeds 400")
-    assert curves.crossings_line(rows, 1.0) == ">= 100%: per seed 600 / 800; mean over seeds 800"
-    assert "never" in curves.crossings_line(rows, 1.01)
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps({"env": "reach", "method": "ddpg_her"}))
+    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    argv = [str(run), "--out", str(tmp_path / "c.png"), "--thresholds", "0.5", "1.0", "1.01"]
+    assert plot.main([*argv, "--plateau", "400", "800"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert (
+        out[1]
+        == f"{run}: 1,200 episodes, final test success 1.000 +- 0.000 over 2 seeds (100 / 100%)"
+    )
+    assert out[2:5] == [
+        "  >= 50%: per seed 600 / 400; mean over seeds 400",
+        "  >= 100%: per seed 600 / 800; mean over seeds 800",
+        "  >= 101%: per seed never / never; mean over seeds never",
+    ]
+    # rounds at 400, 600, 800: seed 0 0.4 1.0 1.0 (0.8), seed 1 0.6 0.8 1.0 (0.8)
+    assert out[5] == (
+        "  400-800 episodes: mean test success 80.0% +- 0.0 over seeds (80.0 / 80.0%), "
+        "3 test rounds at 400-800"
+    )
+    with pytest.raises(SystemExit) as e:
+        plot.main([*argv, "--plateau", "800", "400"])
+    assert e.value.code == 2
