@@ -55,27 +55,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--collect-only", action="store_true")
     p.add_argument("--out", default=None, help="the PNG (default ROOT/EXPERIMENT.png)")
     p.add_argument("--quiet", action="store_true")
-    p.add_argument(
-        "--thresholds",
-        type=float,
-        nargs="*",
-        default=[0.5, 0.9],
-        help="print each run's first test round at these success levels (default 0.5 0.9)",
-    )
-    p.add_argument(
-        "--plateau",
-        type=int,
-        nargs=2,
-        action="append",
-        default=[],
-        metavar=("FROM", "TO"),
-        help="print each run's mean test success over its test rounds between FROM and TO "
-        "training episodes (repeatable)",
-    )
+    cli.add_summary_options(p, thresholds=[0.5, 0.9])
     args = p.parse_args(argv)
-    for first, last in args.plateau:
-        if not 0 <= first <= last:
-            p.error(f"--plateau {first} {last}: needs 0 <= FROM <= TO")
+    cli.check_plateaus(p, args.plateau)
     experiment = ex.load_experiment(args.experiment)
     budget = ex.Budget(epochs=args.epochs, seeds=args.seeds)
     runs = [

@@ -59,6 +59,35 @@ def check_only_seeds(
         )
 
 
+def add_summary_options(parser: argparse.ArgumentParser, thresholds: list[float]) -> None:
+    """--thresholds and --plateau of the curve commands (`experiments.summary`)."""
+    parser.add_argument(
+        "--thresholds",
+        type=float,
+        nargs="*",
+        default=thresholds,
+        help="print each run's first test round at these success levels, per seed and for "
+        f"the mean over seeds (default: {' '.join(map(str, thresholds)) or 'none'})",
+    )
+    parser.add_argument(
+        "--plateau",
+        type=int,
+        nargs=2,
+        action="append",
+        default=[],
+        metavar=("FROM", "TO"),
+        help="print each run's mean test success over its test rounds between FROM and TO "
+        "training episodes (repeatable)",
+    )
+
+
+def check_plateaus(parser: argparse.ArgumentParser, plateaus: Sequence[Sequence[int]]) -> None:
+    """A --plateau range must run forward from 0 (a reversed one would hold no round)."""
+    for first, last in plateaus:
+        if not 0 <= first <= last:
+            parser.error(f"--plateau {first} {last}: needs 0 <= FROM <= TO")
+
+
 def first_line(error: BaseException) -> str:
     """An exception's first message line (its type name if it has none): what a
     one-line error report shows of a long library message."""

@@ -116,28 +116,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("run_dirs", nargs="+")
     p.add_argument("--out", default="curves.png")
     p.add_argument("--title", default=None)
-    p.add_argument(
-        "--thresholds",
-        type=float,
-        nargs="*",
-        default=[],
-        help="print each run's first test round at these success levels, per seed and "
-        "for the mean over seeds",
-    )
-    p.add_argument(
-        "--plateau",
-        type=int,
-        nargs=2,
-        action="append",
-        default=[],
-        metavar=("FROM", "TO"),
-        help="print each run's mean test success over its test rounds between FROM and TO "
-        "training episodes (repeatable)",
-    )
+    cli.add_summary_options(p, thresholds=[])
     args = p.parse_args(argv)
-    for first, last in args.plateau:
-        if not 0 <= first <= last:
-            p.error(f"--plateau {first} {last}: needs 0 <= FROM <= TO")
+    cli.check_plateaus(p, args.plateau)
     try:
         path = plot(args.run_dirs, args.out, args.title)
     except (FileNotFoundError, ValueError) as e:
