@@ -248,9 +248,11 @@ def test_stop_at_success_ends_a_valid_resumable_run(uninterrupted, tmp_path):
     rounds = [(r["epoch"], float(np.mean(t["test_success"]))) for r in whole for t in r["tests"]]
 
     def fires(threshold, patience=2):
+        # compared as fractions of the test episodes (6 decimals tell them apart), not as
+        # float32 means, which can put one fraction a few 1e-8 either side of itself
         held = 0
         for epoch, s in rounds:
-            held = held + 1 if s >= threshold else 0
+            held = held + 1 if round(s, 6) >= round(threshold, 6) else 0
             if held >= patience:
                 return epoch
         return None
