@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -348,8 +349,8 @@ def plateau(rows: list[dict[str, Any]], first: int, last: int) -> dict[str, Any]
 def summary(
     name: str,
     rows: list[dict[str, Any]],
-    thresholds: list[float] = (),
-    plateaus: list[tuple[int, int]] = (),
+    thresholds: Sequence[float] = (),
+    plateaus: Sequence[Sequence[int]] = (),
 ) -> str:
     """A run's final test success per seed, then a line per threshold
     (`crossings_line`) and per episode range (`plateau_line`): what the curve scripts

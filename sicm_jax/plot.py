@@ -127,8 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"wrote {path}")
     if args.thresholds or args.plateau:
         for d in args.run_dirs:
-            rows = read_log(d)["rows"]
-            print(summary(d, rows, args.thresholds, [tuple(x) for x in args.plateau]))
+            print(summary(d, read_log(d)["rows"], args.thresholds, args.plateau))
     return 0
 
 
