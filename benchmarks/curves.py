@@ -81,6 +81,15 @@ def main(argv: list[str] | None = None) -> int:
             command = ["python", "benchmarks/curves.py", *(sys.argv[1:] if argv is None else argv)]
             return cli.report_interrupt(e, command)
     done = [r for r in runs if ex.read_log(ex.run_dir(args.root, r)) is not None]
+    if args.only_seed and not args.collect_only and len(done) < len(runs):
+        # A session's share of a cell: drawing the figure now would leave its unfinished
+        # cells out, over the figure drawn when every cell had run.
+        left = ", ".join(ex.run_name(r) for r in runs if r not in done)
+        print(
+            f"not plotted: {left} still has seeds to run; once every cell has run, "
+            "--collect-only draws the figure"
+        )
+        return 2 if refused else 0
     dirs = [ex.run_dir(args.root, r) for r in done]
     labels = [r.get("name") for r in done]
     if not dirs:

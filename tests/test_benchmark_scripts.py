@@ -257,17 +257,22 @@ def test_only_seed_runs_just_those_seeds_by_seed_and_refuses_a_seed_the_cell_lac
     script, tmp_path, monkeypatch, capsys
 ):
     """--only-seed K runs seed K of the cell alone in RUN/seed{K}/ (by seed without the
-    flag), the same one-seed run --by-seed gives it, and no other; a seed past the cell's
-    count is refused before anything runs, with the seeds it has."""
+    flag), the same one-seed run --by-seed gives it, and no other, and curves.py then
+    draws no figure while the cell has seeds left (it would drop the cell from it); a
+    seed past the cell's count is refused before anything runs, with the seeds it has."""
     from sicm_jax import runner
 
     module, calls, argv = _recording_runner(script, tmp_path, monkeypatch)
     module.main([*argv, "--by-seed"])
     every = list(calls)
     calls.clear()
-    module.main([*argv, "--only-seed", "2", "0", "2"])
+    capsys.readouterr()
+    code = module.main([*argv, "--only-seed", "2", "0", "2"])
     cell = os.path.join(str(tmp_path), "runs", "reach", "ddpg_her")
     assert [d for _, d in calls] == [os.path.join(cell, f"seed{k}") for k in (0, 2)]
+    if script == "curves.py":  # seed 1 has not run: the figure is left for --collect-only
+        assert code == 0 and not list(tmp_path.glob("*.png"))
+        assert "not plotted: ddpg_her still has seeds to run" in capsys.readouterr().out
     assert [c for c, _ in calls] == [every[0][0], every[2][0]]
     calls.clear()
     capsys.readouterr()
