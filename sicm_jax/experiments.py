@@ -366,13 +366,21 @@ def summary(
     return "\n".join(lines)
 
 
-def crossings_line(rows: list[dict], threshold: float) -> str:
+def crossings_line(rows: list[dict], threshold: float, patience: int = 2) -> str:
     """The first test round (training episodes before it) at which each seed, and the
-    mean over seeds, reached `threshold`; "never" within the logged rounds."""
+    mean over seeds, reached `threshold`, and the round at which the mean had held it
+    for `patience` rounds running (the stop rule, `held_threshold`); "never" within
+    the logged rounds."""
     name = lambda e: "never" if e is None else f"{int(e):,}"  # noqa: E731
     seeds = " / ".join(name(e) for e in seed_crossings(rows, threshold))
     mean = name(episodes_to_threshold(rows, threshold))
-    return f">= {100 * threshold:g}%: per seed {seeds}; mean over seeds {mean}"
+    held = held_threshold(rows, threshold, patience)
+    held = (
+        f"never held {patience} rounds running"
+        if held is None
+        else f"held {patience} rounds running first at {name(test_rounds(rows)[0][held])}"
+    )
+    return f">= {100 * threshold:g}%: per seed {seeds}; mean over seeds {mean}, {held}"
 
 
 def plateau_line(rows: list[dict], first: int, last: int) -> str:

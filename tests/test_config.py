@@ -229,7 +229,8 @@ def test_the_plot_command_prints_each_seeds_and_the_means_first_crossing_and_pla
 ):
     """`python -m sicm_jax.plot RUN --thresholds ... --plateau A B` (what curves.py prints
     under its plots, for any run directory, a seed's or an abandoned run's included), on
-    rows whose crossings and plateau are worked out by hand here; a reversed range is
+    rows whose crossings, stop-rule rounds (held 2 rounds running) and plateau are
+    worked out by hand here; a reversed range is
     refused with exit code 2."""
     import json
 
@@ -248,9 +249,11 @@ def test_the_plot_command_prints_each_seeds_and_the_means_first_crossing_and_pla
         == f"{run}: 1,200 episodes, final test success 1.000 +- 0.000 over 2 seeds (100 / 100%)"
     )
     assert out[2:5] == [
-        "  >= 50%: per seed 600 / 400; mean over seeds 400",
-        "  >= 100%: per seed 600 / 800; mean over seeds 800",
-        "  >= 101%: per seed never / never; mean over seeds never",
+        # means 0.1 0.5 0.9 1.0 0.95 1.0 at 200-1,200: 50% held from 400 to 600; 100%
+        # never two rounds running (0.95 at 1,000)
+        "  >= 50%: per seed 600 / 400; mean over seeds 400, held 2 rounds running first at 600",
+        "  >= 100%: per seed 600 / 800; mean over seeds 800, never held 2 rounds running",
+        "  >= 101%: per seed never / never; mean over seeds never, never held 2 rounds running",
     ]
     # rounds at 400, 600, 800: seed 0 0.4 1.0 1.0 (0.8), seed 1 0.6 0.8 1.0 (0.8)
     assert out[5] == (
