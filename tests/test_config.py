@@ -230,8 +230,7 @@ def test_the_plot_command_prints_each_seeds_and_the_means_first_crossing_and_pla
     """`python -m sicm_jax.plot RUN --thresholds ... --plateau A B` (what curves.py prints
     under its plots, for any run directory, a seed's or an abandoned run's included), on
     rows whose crossings, stop-rule rounds (held 2 rounds running) and plateau are
-    worked out by hand here; a reversed range is
-    refused with exit code 2."""
+    worked out by hand here; a reversed range is refused with exit code 2."""
     import json
 
     from sicm_jax import plot
