@@ -67,7 +67,8 @@ def add_summary_options(parser: argparse.ArgumentParser, thresholds: list[float]
         nargs="*",
         default=thresholds,
         help="print each run's first test round at these success levels, per seed and for "
-        f"the mean over seeds (default: {' '.join(map(str, thresholds)) or 'none'})",
+        "the mean over seeds, and the round the mean first held each 2 rounds running "
+        f"(default: {' '.join(map(str, thresholds)) or 'none'})",
     )
     parser.add_argument(
         "--plateau",

@@ -374,11 +374,11 @@ def crossings_line(rows: list[dict], threshold: float, patience: int = 2) -> str
     name = lambda e: "never" if e is None else f"{int(e):,}"  # noqa: E731
     seeds = " / ".join(name(e) for e in seed_crossings(rows, threshold))
     mean = name(episodes_to_threshold(rows, threshold))
-    held = held_threshold(rows, threshold, patience)
+    stop = held_threshold(rows, threshold, patience)
     held = (
         f"never held {patience} rounds running"
-        if held is None
-        else f"held {patience} rounds running first at {name(test_rounds(rows)[0][held])}"
+        if stop is None
+        else f"held {patience} rounds running first at {name(test_rounds(rows)[0][stop])}"
     )
     return f">= {100 * threshold:g}%: per seed {seeds}; mean over seeds {mean}, {held}"
 
